@@ -1,0 +1,1 @@
+"""rths.cli layer."""

@@ -1,0 +1,268 @@
+"""The notional mechanical system of the source: equipment on isolators on a support structure.
+
+Geometry and conventions
+------------------------
+- Global frame: x lateral (the excited, uniaxial-table direction), y transverse, z up; the
+  ground is ``z = 0``, all coordinates in metres.
+- **Support**: steel plates (``24 × 24 × 0.5 in`` each) joined by threaded rods, standing on
+  four ground isolators at ``(±a, ±b, 0)``. Its mass and inertia come from the plate and rod
+  dimensions and the steel density. Plates are grouped in *levels*; the bottom level's
+  underside sits ``support_spring_height`` above the ground and the levels are
+  ``level_spacing`` apart (centre to centre).
+- **Equipment**: a rigid body (the shaker frame, stage included) on four isolators whose
+  lower ends stand on the four tri-axial force sensors on the support's top surface at
+  ``(±a, ±b, z_top)`` — these twelve directions are the interface. Its centre of gravity is
+  ``equipment_cg_height`` above that plane.
+- **Isolators** are zero-length springs whose line of action passes through their lower end,
+  which is where a force-only (tri-axial) sensor can see the whole transmitted load.
+- **Exciter**: a stage of mass ``m_s`` inside the equipment, moved by ``u(t)`` along x
+  relative to the body. Its reaction on the body is ``−m_s ü`` at the stage point; in the
+  frequency domain the input is the stage displacement ``u`` and the force is ``m_s ω² u``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from rths.errors import ModelError
+from rths.models.structural import Isolators, RigidBody, box_inertia, rigid_transform
+
+__all__ = [
+    "Exciter",
+    "NotionalSystem",
+    "build_support_body",
+    "load_notional",
+    "notional_from_config",
+]
+
+
+@dataclass(frozen=True, eq=False)
+class Exciter:
+    """Internal exciter: stage ``mass`` (kg) at ``point`` (m) moving along unit ``direction``.
+
+    ``cutoff_hz`` and ``order`` describe the band-limited white-noise drive (Butterworth
+    roll-off) and ``rms`` its stage-displacement RMS (m).
+    """
+
+    mass: float
+    point: np.ndarray
+    direction: np.ndarray
+    cutoff_hz: float = 20.0
+    order: int = 8
+    rms: float = 0.005
+
+    def __post_init__(self):
+        if self.mass <= 0:
+            raise ModelError("exciter stage mass must be positive", where="exciter.stage_mass")
+        d = np.asarray(self.direction, dtype=float)
+        if np.linalg.norm(d) == 0:
+            raise ModelError("exciter direction is zero", where="exciter.direction")
+        object.__setattr__(self, "direction", d / np.linalg.norm(d))
+        object.__setattr__(self, "point", np.asarray(self.point, dtype=float).reshape(3))
+
+    def wrench_per_force(self, cg: np.ndarray) -> np.ndarray:
+        """(6,) wrench on the body (about ``cg``) per unit exciter force along ``direction``."""
+        T = rigid_transform(self.point[None, :], cg)
+        return T.T @ self.direction
+
+
+@dataclass(frozen=True, eq=False)
+class NotionalSystem:
+    """Equipment (physical substructure) on a support (numerical substructure) on the ground.
+
+    Attributes
+    ----------
+    equipment : RigidBody
+    equipment_isolators : Isolators
+        Lower ends = interface points (the force sensors), order S1…S4.
+    support : RigidBody
+    support_isolators : Isolators
+        Lower ends on the ground, order G1…G4.
+    exciter : Exciter
+    name : str
+    coupling : str
+        ``"6dof"`` (all twelve interface directions) or ``"lateral"`` (x translation only,
+        as the source's uniaxial test).
+    loop_rate_hz : float
+        Control/sample rate of the test (Hz).
+    band_hz : tuple of float
+        Band of interest for comparisons (Hz).
+    """
+
+    equipment: RigidBody
+    equipment_isolators: Isolators
+    support: RigidBody
+    support_isolators: Isolators
+    exciter: Exciter
+    name: str = "notional"
+    coupling: str = "6dof"
+    loop_rate_hz: float = 1024.0
+    band_hz: tuple[float, float] = (0.5, 20.0)
+
+    def __post_init__(self):
+        if self.coupling not in ("6dof", "lateral"):
+            raise ModelError(f"unknown coupling {self.coupling!r}", where="test.coupling")
+        if self.equipment_isolators.n != 4 or self.support_isolators.n != 4:
+            pass  # any number of isolators is allowed; the source has four of each
+
+    @property
+    def interface_points(self) -> np.ndarray:
+        """(n, 3) interface (force-sensor) points, m."""
+        return self.equipment_isolators.points
+
+    @property
+    def interface_reference(self) -> np.ndarray:
+        """Centroid of the interface points: where the resultant wrench and pose are taken."""
+        return self.interface_points.mean(axis=0)
+
+    @property
+    def interface_names(self) -> list[str]:
+        return self.equipment_isolators.direction_names("S")
+
+    @property
+    def ground_names(self) -> list[str]:
+        return self.support_isolators.direction_names("G")
+
+
+def build_support_body(
+    *,
+    n_plates_per_level: tuple[int, ...],
+    plate_size: tuple[float, float, float],
+    level_spacing: float,
+    n_rods: int,
+    rod_diameter: float,
+    density: float,
+    base_height: float,
+    rod_grid_pitch: float | None = None,
+) -> tuple[RigidBody, float]:
+    """Rigid body of stacked steel plates joined by rods.
+
+    Parameters
+    ----------
+    n_plates_per_level : tuple of int
+        Plates at each level from the bottom up, e.g. ``(1, 1)`` or ``(1, 3)``.
+    plate_size : (lx, ly, t)
+        Plate dimensions (m).
+    level_spacing : float
+        Vertical distance between the mid-planes of consecutive levels (m).
+    n_rods, rod_diameter : int, float
+        Threaded rods (solid cylinders of the given diameter, m) spanning bottom to top
+        level, laid on a square grid of pitch ``rod_grid_pitch`` (default: a third of the
+        plate width), centred.
+    density : float
+        kg/m³.
+    base_height : float
+        Height of the bottom plate's underside above the ground (m).
+
+    Returns
+    -------
+    body : RigidBody
+    top_z : float
+        Height of the top surface (where the interface points lie), m.
+    """
+    lx, ly, t = plate_size
+    for name, v in (("plate size", lx), ("plate size", ly), ("plate thickness", t)):
+        if v <= 0:
+            raise ModelError(f"{name} must be positive", where="support.plates")
+    if density <= 0:
+        raise ModelError("density must be positive", where="support.density")
+    if level_spacing <= 0 and len(n_plates_per_level) > 1:
+        raise ModelError("level spacing must be positive", where="support.level_spacing")
+    parts: list[RigidBody] = []
+    plate_mass = density * lx * ly * t
+    z_levels = []
+    for level, count in enumerate(n_plates_per_level):
+        if count < 1:
+            raise ModelError("each level needs at least one plate", where="support.plates")
+        # the level's mid-plane; plates of one level are stacked about it
+        z_mid = base_height + t * n_plates_per_level[0] / 2 + level * level_spacing
+        z_levels.append(z_mid)
+        for k in range(count):
+            zc = z_mid + (k - (count - 1) / 2) * t
+            parts.append(
+                RigidBody(plate_mass, box_inertia(plate_mass, lx, ly, t), [0.0, 0.0, zc], "plate")
+            )
+    top_z = z_levels[-1] + n_plates_per_level[-1] * t / 2
+    if n_rods > 0 and len(z_levels) > 1:
+        length = z_levels[-1] - z_levels[0]
+        area = np.pi * rod_diameter**2 / 4
+        m_rod = density * area * length
+        r = rod_diameter / 2
+        J_rod = np.diag([m_rod * (3 * r**2 + length**2) / 12] * 2 + [m_rod * r**2 / 2])
+        side = int(round(np.sqrt(n_rods)))
+        pitch = rod_grid_pitch if rod_grid_pitch is not None else lx / 3
+        if side * side == n_rods:
+            offsets = [(i - (side - 1) / 2) * pitch for i in range(side)]
+            grid = [(x, y) for x in offsets for y in offsets]
+        else:  # rods on a circle
+            ang = 2 * np.pi * np.arange(n_rods) / n_rods
+            grid = list(zip(pitch * np.cos(ang), pitch * np.sin(ang), strict=True))
+        zc = (z_levels[0] + z_levels[-1]) / 2
+        for x, y in grid:
+            parts.append(RigidBody(m_rod, J_rod, [x, y, zc], "rod"))
+    return RigidBody.combine(parts, "support"), top_z
+
+
+def notional_from_config(cfg) -> NotionalSystem:
+    """Build the :class:`NotionalSystem` of a validated :class:`rths.io.config.TestConfig`.
+
+    Model errors (e.g. an inertia tensor that is not positive definite) are re-raised as
+    :class:`~rths.errors.ConfigError` naming the config file and field.
+    """
+    from rths.errors import ConfigError
+
+    try:
+        return _build(cfg)
+    except ModelError as exc:
+        where = f"{cfg.source}: {exc.where}" if cfg.source else exc.where
+        raise ConfigError(exc.message, where=where, hint=exc.hint) from None
+
+
+def _isolators(icfg, z: float, name: str) -> Isolators:
+    xy = icfg.xy()
+    pts = np.array([[x, y, z] for x, y in xy])
+    return Isolators(pts, icfg.per_isolator("stiffness"), icfg.per_isolator("damping"), name)
+
+
+def _build(cfg) -> NotionalSystem:
+    s, e = cfg.support, cfg.equipment
+    support, top_z = build_support_body(
+        n_plates_per_level=tuple(s.plates_per_level),
+        plate_size=tuple(s.plate),
+        level_spacing=s.level_spacing,
+        n_rods=s.rods,
+        rod_diameter=s.rod_diameter,
+        density=s.density,
+        base_height=s.spring_height,
+        rod_grid_pitch=s.rod_grid_pitch,
+    )
+    ground = _isolators(s.isolators, 0.0, "support.isolators")
+    interface = _isolators(e.isolators, top_z, "equipment.isolators")
+    inertia = np.array(e.inertia) if e.inertia is not None else box_inertia(e.mass, *e.size)
+    cg = np.array([0.0, 0.0, top_z + e.cg_height])
+    equipment = RigidBody(e.mass, inertia, cg, "equipment")
+    x = e.exciter
+    exciter = Exciter(
+        x.stage_mass, [0.0, 0.0, top_z + x.height], x.direction, x.cutoff_hz, x.order, x.rms
+    )
+    t = cfg.test
+    return NotionalSystem(
+        equipment,
+        interface,
+        support,
+        ground,
+        exciter,
+        cfg.name,
+        t.coupling,
+        t.loop_rate_hz,
+        tuple(t.band_hz),
+    )
+
+
+def load_notional(path) -> NotionalSystem:
+    """Read a TOML config and build its notional system."""
+    from rths.io.config import load_config
+
+    return notional_from_config(load_config(path))

@@ -1,0 +1,228 @@
+"""Interface models of the notional system: P, N, blocked force, virtual sensors, assembly.
+
+Sign conventions (methods.md §3)
+--------------------------------
+``F_r`` is the force the equipment exerts on the support at the interface, ``x`` the
+interface displacement (both in the interface coordinates). Then
+
+- physical substructure: ``F_r = P_i F_i − P x`` (``P`` dynamic stiffness, N/m; ``P_i F_i``
+  the blocked force, i.e. ``F_r`` with ``x = 0``);
+- numerical substructure: ``x = N F_r`` (``N`` receptance, m/N);
+- virtual sensor: ground force under the support isolators ``F_g = O F_r``.
+
+Interface coordinates are either the ``3n`` point directions of the force sensors
+(``coordinates="points"``: S1x, S1y, S1z, S2x, …) or components of the rigid pose of the
+interface reference point (the sensors' centroid), e.g. ``("tx",)`` for the source's
+lateral-only uniaxial test or all six for the 6-DOF table. In pose coordinates the force is
+the resultant wrench about that point.
+
+The exciter input is the stage displacement ``u`` (m); its reaction on the equipment is
+``m_s ω² u`` along the stage direction.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from rths.errors import ModelError
+from rths.models.lti import Port, StateSpace
+from rths.models.notional import NotionalSystem
+from rths.models.structural import (
+    POSE_NAMES,
+    POSE_UNITS,
+    WRENCH_UNITS,
+    SecondOrderSystem,
+    rigid_body_on_isolators,
+    rigid_transform,
+)
+
+__all__ = [
+    "SubstructureFRFs",
+    "assembled_system",
+    "coupled_ground_force",
+    "interface_coordinates",
+    "substructure_frfs",
+    "support_state_space",
+]
+
+
+def _solve_stack(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    return np.linalg.solve(A, B)
+
+
+def _pose_shift(ref: np.ndarray, cg: np.ndarray) -> np.ndarray:
+    """Γ (6×6): pose of ``ref`` from the pose of ``cg`` of the same rigid body."""
+    G = np.eye(6)
+    r = ref - cg
+    # translation at ref = t + θ × r = t − r × θ
+    rx = np.array([[0, -r[2], r[1]], [r[2], 0, -r[0]], [-r[1], r[0], 0]])
+    G[:3, 3:] = -rx
+    return G
+
+
+def interface_coordinates(
+    system: NotionalSystem, coordinates: str | Sequence[str] = "points"
+) -> tuple[np.ndarray | None, list[str], list[str]]:
+    """Selection of interface coordinates.
+
+    Returns ``(S, names, units)`` where ``S`` is ``None`` for point coordinates or the 6×r
+    selection of pose components at the interface reference.
+    """
+    if isinstance(coordinates, str) and coordinates == "points":
+        return None, system.interface_names, ["m"] * len(system.interface_names)
+    comps = [coordinates] if isinstance(coordinates, str) else list(coordinates)
+    if coordinates == "6dof":
+        comps = list(POSE_NAMES)
+    elif coordinates == "lateral":
+        comps = ["tx"]
+    S = np.zeros((6, len(comps)))
+    for j, c in enumerate(comps):
+        if c not in POSE_NAMES:
+            raise ModelError(f"unknown interface coordinate {c!r}; use {POSE_NAMES}")
+        S[POSE_NAMES.index(c), j] = 1.0
+    units = [POSE_UNITS[POSE_NAMES.index(c)] for c in comps]
+    return S, comps, units
+
+
+@dataclass(frozen=True, eq=False)
+class SubstructureFRFs:
+    """Frequency-response stacks of the two substructures, shapes ``(n_freq, ·, ·)``.
+
+    Attributes
+    ----------
+    freq : (n_freq,) Hz
+    P : (n_freq, r, r) physical dynamic stiffness (interface displacement → reaction)
+    N : (n_freq, r, r) numerical receptance (interface force → interface displacement)
+    Pi : (n_freq, r, 1) blocked interface force per unit stage displacement (N/m)
+    O : (n_freq, g, r) ground force under the support isolators per interface force
+    interface : list of str, interface coordinate names
+    ground : list of str, ground force channel names
+    """
+
+    freq: np.ndarray
+    P: np.ndarray
+    N: np.ndarray
+    Pi: np.ndarray
+    O: np.ndarray
+    interface: list[str]
+    ground: list[str]
+
+
+def substructure_frfs(
+    system: NotionalSystem, freq: np.ndarray, coordinates: str | Sequence[str] = "points"
+) -> SubstructureFRFs:
+    """P, N, blocked force and ground-force sensor of ``system`` over ``freq`` (Hz)."""
+    freq = np.asarray(freq, dtype=float)
+    w = 2 * np.pi * freq
+    S, names, _ = interface_coordinates(system, coordinates)
+
+    # --- physical substructure: equipment body on its isolators (base = interface points)
+    eq_sys, Te = rigid_body_on_isolators(system.equipment, system.equipment_isolators)
+    Zi = system.equipment_isolators.k_diag + 1j * w[:, None] * system.equipment_isolators.c_diag
+    De = eq_sys.dynamic_stiffness(freq)  # (nf, 6, 6) = −ω²M + Teᵀ Z Te
+    ZTe = Zi[:, :, None] * Te  # (nf, 3n, 6)
+    X = _solve_stack(De, np.swapaxes(ZTe, 1, 2))  # De⁻¹ Teᵀ Z   (nf, 6, 3n)
+    P_pts = np.einsum("fi,ij->fij", Zi, np.eye(Zi.shape[1])) - ZTe @ X
+    w_ex = system.exciter.wrench_per_force(system.equipment.cg)
+    q_blk = _solve_stack(De, np.broadcast_to(w_ex[:, None], (freq.size, 6, 1)))
+    Pi_pts = (ZTe @ q_blk) * (system.exciter.mass * w**2)[:, None, None]
+
+    # --- numerical substructure: support on its ground isolators
+    sup_sys, Tg = rigid_body_on_isolators(system.support, system.support_isolators)
+    Zg = system.support_isolators.k_diag + 1j * w[:, None] * system.support_isolators.c_diag
+    Ds = sup_sys.dynamic_stiffness(freq)
+    ref = system.interface_reference
+    if S is None:
+        Ts = rigid_transform(system.interface_points, system.support.cg)  # (3n, 6)
+        Y = _solve_stack(Ds, np.broadcast_to(Ts.T, (freq.size, *Ts.T.shape)))  # Ds⁻¹ Tsᵀ
+        N = Ts @ Y
+        O = (Zg[:, :, None] * Tg) @ Y
+        P, Pi = P_pts, Pi_pts
+    else:
+        Tref = rigid_transform(system.interface_points, ref)  # points ← pose at ref
+        R = Tref @ S  # (3n, r)
+        G = _pose_shift(ref, system.support.cg)  # pose(ref) = Γ pose(cg)
+        Y = _solve_stack(Ds, np.broadcast_to(G.T @ S, (freq.size, 6, S.shape[1])))
+        N = (S.T @ G) @ Y
+        O = (Zg[:, :, None] * Tg) @ Y
+        P = R.T @ P_pts @ R
+        Pi = R.T @ Pi_pts
+    return SubstructureFRFs(freq, P, N, Pi, O, names, system.ground_names)
+
+
+def assembled_system(system: NotionalSystem) -> tuple[SecondOrderSystem, np.ndarray, np.ndarray]:
+    """The full coupled system by primal assembly (12 DOF: equipment pose, support pose).
+
+    Returns
+    -------
+    system : SecondOrderSystem
+        ``M q̈ + C q̇ + K q = b f`` with ``q = [q_equipment (6), q_support (6)]``.
+    b : (12,) generalised force per unit exciter force.
+    Tg : (3n, 12) map from ``q`` to the ground-isolator (upper end) displacements; the ground
+        force is ``diag(k_g) Tg q + diag(c_g) Tg q̇``.
+    """
+    e, s = system.equipment, system.support
+    iso_e, iso_g = system.equipment_isolators, system.support_isolators
+    Te = rigid_transform(iso_e.points, e.cg)
+    Ts = rigid_transform(iso_e.points, s.cg)
+    Tg6 = rigid_transform(iso_g.points, s.cg)
+    L = np.hstack([Te, -Ts])  # relative displacement across the equipment isolators
+    Tg = np.hstack([np.zeros_like(Tg6), Tg6])
+    K = L.T @ (iso_e.k_diag[:, None] * L) + Tg.T @ (iso_g.k_diag[:, None] * Tg)
+    C = L.T @ (iso_e.c_diag[:, None] * L) + Tg.T @ (iso_g.c_diag[:, None] * Tg)
+    M = np.zeros((12, 12))
+    M[:6, :6] = e.mass_matrix()
+    M[6:, 6:] = s.mass_matrix()
+    dofs = tuple(f"E{n}" for n in POSE_NAMES) + tuple(f"F{n}" for n in POSE_NAMES)
+    b = np.concatenate([system.exciter.wrench_per_force(e.cg), np.zeros(6)])
+    return SecondOrderSystem(M, C, K, dofs), b, Tg
+
+
+def coupled_ground_force(system: NotionalSystem, freq: np.ndarray) -> np.ndarray:
+    """Ground force per unit stage displacement of the assembled system, ``(n_freq, 3n, 1)``."""
+    freq = np.asarray(freq, dtype=float)
+    w = 2 * np.pi * freq
+    full, b, Tg = assembled_system(system)
+    Z = full.dynamic_stiffness(freq)
+    f = b[None, :, None] * (system.exciter.mass * w**2)[:, None, None]
+    q = np.linalg.solve(Z, f)
+    Zg = system.support_isolators.k_diag + 1j * w[:, None] * system.support_isolators.c_diag
+    return Zg[:, :, None] * (Tg @ q)
+
+
+def support_state_space(
+    system: NotionalSystem, coordinates: str | Sequence[str] = "6dof"
+) -> StateSpace:
+    """The numerical substructure as a continuous state-space model.
+
+    Inputs are the interface forces in ``coordinates`` (wrench components about the interface
+    reference for pose coordinates, point forces for ``"points"``); outputs are the interface
+    displacements in the same coordinates followed by the ground forces ``G1x … G4z`` (N).
+    States: support CG pose and its rate (12).
+    """
+    S, names, units = interface_coordinates(system, coordinates)
+    sup_sys, Tg = rigid_body_on_isolators(system.support, system.support_isolators)
+    if S is None:
+        Tin = rigid_transform(system.interface_points, system.support.cg)  # (3n, 6)
+        in_units = ["N"] * len(names)
+    else:
+        # interface displacement = Sᵀ Γ q_cg; the wrench at the reference acts as Γᵀ S F
+        Tin = S.T @ _pose_shift(system.interface_reference, system.support.cg)
+        in_units = [WRENCH_UNITS[POSE_NAMES.index(n)] for n in names]
+    out_disp = Tin  # (r, 6): interface displacements from CG pose
+    Minv = np.linalg.inv(sup_sys.M)
+    A = np.block([[np.zeros((6, 6)), np.eye(6)], [-Minv @ sup_sys.K, -Minv @ sup_sys.C]])
+    B = np.vstack([np.zeros((6, out_disp.shape[0])), Minv @ out_disp.T])
+    kg, cg = system.support_isolators.k_diag, system.support_isolators.c_diag
+    C_ground = np.hstack([kg[:, None] * Tg, cg[:, None] * Tg])
+    C = np.vstack([np.hstack([out_disp, np.zeros_like(out_disp)]), C_ground])
+    D = np.zeros((C.shape[0], B.shape[1]))
+    inputs = tuple(Port(f"F_{n}", u) for n, u in zip(names, in_units, strict=True))
+    outputs = tuple(Port(n, u) for n, u in zip(names, units, strict=True)) + tuple(
+        Port(n, "N") for n in system.ground_names
+    )
+    states = tuple(f"F{n}" for n in POSE_NAMES) + tuple(f"dF{n}" for n in POSE_NAMES)
+    return StateSpace(A, B, C, D, None, inputs, outputs, states)
