@@ -229,7 +229,7 @@ class StateSpace:
 
     # -- transformations ---------------------------------------------------------------
     def discretize(self, fs: float, method: str = "zoh") -> StateSpace:
-        """Discretise at sample rate ``fs`` (Hz); ``method`` as in :func:`scipy.signal.cont2discrete`.
+        """Discretise at sample rate ``fs`` (Hz), ``method`` as in ``scipy.signal.cont2discrete``.
 
         ``"zoh"`` is exact for piecewise-constant inputs (matrix exponential).
         """
@@ -305,7 +305,7 @@ class StateSpace:
         Complex pole pairs become 2×2 blocks ``[[σ, ω], [−ω, σ]]``; the frequency response
         is unchanged. Used where cost must grow with the number of modes.
         """
-        T, blocks = _real_modal_transform(self.A)
+        T, _ = _real_modal_transform(self.A)
         Ti = np.linalg.inv(T)
         return StateSpace(
             Ti @ self.A @ T, Ti @ self.B, self.C @ T, self.D, self.dt, self.inputs, self.outputs

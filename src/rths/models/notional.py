@@ -191,7 +191,7 @@ def build_support_body(
         m_rod = density * area * length
         r = rod_diameter / 2
         J_rod = np.diag([m_rod * (3 * r**2 + length**2) / 12] * 2 + [m_rod * r**2 / 2])
-        side = int(round(np.sqrt(n_rods)))
+        side = round(float(np.sqrt(n_rods)))
         pitch = rod_grid_pitch if rod_grid_pitch is not None else lx / 3
         if side * side == n_rods:
             offsets = [(i - (side - 1) / 2) * pitch for i in range(side)]
