@@ -1,0 +1,289 @@
+"""Schema of the ``[lab]`` section of a test configuration: backend, table, hydraulics.
+
+Pure data validation (pydantic v2) with units; the objects are built by
+:func:`rths.lab.virtual.virtual_lab_from_config`. Plain numbers are SI; strings may carry a
+unit (``"3 in"``, ``"3000 psi"``, ``"40 N"``). Defaults reproduce the calibration of the
+simulated UConn ShoreWestern table (docs in :mod:`rths.lab.virtual`).
+
+Example
+-------
+.. code-block:: toml
+
+    [lab]
+    backend = "virtual"
+    table = "6dof"
+    payload = true
+
+    [lab.hydraulics]
+    kp = 130.0             # 1/m: valve current per metre of error
+    supply_pressure = "3000 psi"
+
+    [lab.actuators.Y1]
+    chamber_volume = "8 in^3"   # per-actuator override of any hydraulics field
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
+
+from rths.errors import ConfigError
+from rths.units import parse_quantity
+
+__all__ = [
+    "ActuatorOverride",
+    "ConverterConfig",
+    "ConvertersConfig",
+    "FixtureConfig",
+    "HydraulicsConfig",
+    "IdentificationConfig",
+    "KinematicsConfig",
+    "LabConfig",
+    "LinearActuatorConfig",
+    "PlatenConfig",
+    "lab_config_from_dict",
+]
+
+
+def _quantity(dimension: str):
+    def convert(value: Any) -> float:
+        try:
+            return parse_quantity(value, dimension)
+        except ConfigError as exc:
+            raise ValueError(exc.message + (f" ({exc.hint})" if exc.hint else "")) from None
+
+    return BeforeValidator(convert)
+
+
+Length = Annotated[float, _quantity("length")]
+Mass = Annotated[float, _quantity("mass")]
+Force = Annotated[float, _quantity("force")]
+Damping = Annotated[float, _quantity("damping")]
+Pressure = Annotated[float, _quantity("pressure")]
+Area = Annotated[float, _quantity("area")]
+Volume = Annotated[float, _quantity("volume")]
+Density = Annotated[float, _quantity("density")]
+Time = Annotated[float, _quantity("time")]
+
+_GPM = 3.785411784e-3 / 60.0
+_PSI = 6894.757293168361
+_IN = 0.0254
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class PlatenConfig(_Strict):
+    """The table's platen (a homogeneous box for its inertia)."""
+
+    mass: Annotated[Mass, Field(gt=0)] = 90.0
+    size: tuple[
+        Annotated[Length, Field(gt=0)],
+        Annotated[Length, Field(gt=0)],
+        Annotated[Length, Field(gt=0)],
+    ] = (60 * _IN, 60 * _IN, 4 * _IN)
+    cg_depth: Annotated[Length, Field(ge=0)] = Field(
+        default=2 * _IN, description="CG below the platen's top surface (the frame origin)."
+    )
+    damping: Annotated[Damping, Field(ge=0)] = Field(
+        default=0.0, description="Viscous damping of the platen's guidance, every DOF."
+    )
+
+
+class FixtureConfig(_Strict):
+    """Adapter plate and force sensors rigidly bolted to the platen under the equipment."""
+
+    plate: tuple[
+        Annotated[Length, Field(gt=0)],
+        Annotated[Length, Field(gt=0)],
+        Annotated[Length, Field(gt=0)],
+    ] = (24 * _IN, 24 * _IN, 0.5 * _IN)
+    density: Annotated[Density, Field(gt=0)] = 7850.0
+    sensor_mass: Annotated[Mass, Field(ge=0)] = Field(
+        default=1.0, description="All four sensors together."
+    )
+    interface_height: Annotated[Length, Field(gt=0)] = Field(
+        default=1.5 * _IN, description="Sensor tops (interface points) above the platen surface."
+    )
+
+
+class KinematicsConfig(_Strict):
+    """Actuator layout: pins of [Table 4.1] and our base points (see ``shorewestern_geometry``)."""
+
+    horizontal_length: Annotated[Length, Field(gt=0)] = 40 * _IN
+    vertical_length: Annotated[Length, Field(gt=0)] = 30 * _IN
+    stroke_horizontal: Annotated[Length, Field(gt=0)] = 3.0 * _IN
+    stroke_vertical: Annotated[Length, Field(gt=0)] = 2.5 * _IN
+
+    @model_validator(mode="after")
+    def _limits(self):
+        if self.stroke_horizontal >= 0.9 * self.horizontal_length:
+            raise ValueError("stroke_horizontal must be well below horizontal_length")
+        if self.stroke_vertical >= 0.9 * self.vertical_length:
+            raise ValueError("stroke_vertical must be well below vertical_length")
+        return self
+
+
+class HydraulicsConfig(_Strict):
+    """Servo valve, cylinder and inner PID (all actuators; override per actuator)."""
+
+    rated_flow_gpm: float = Field(default=1.0, gt=0, description="Valve rated flow, US gpm.")
+    rated_drop: Annotated[Pressure, Field(gt=0)] = 1000 * _PSI
+    valve_bandwidth_hz: float = Field(default=24.0, gt=0)
+    valve_damping: float = Field(default=1.0, gt=0)
+    underlap: float = Field(default=0.01, ge=0, lt=0.5)
+    laminar_drop: Annotated[Pressure, Field(gt=0)] = 0.2e6
+    piston_area: Annotated[Area, Field(gt=0)] = _IN**2
+    chamber_volume: Annotated[Volume, Field(gt=0)] = 7.4 * _IN**3
+    bulk_modulus: Annotated[Pressure, Field(gt=0)] = 0.7e9
+    supply_pressure: Annotated[Pressure, Field(gt=0)] = 3000 * _PSI
+    return_pressure: Annotated[Pressure, Field(ge=0)] = 0.0
+    leakage: float = Field(default=1e-11, ge=0, description="Cross-piston leakage, m^3/s/Pa.")
+    coulomb_friction: Annotated[Force, Field(ge=0)] = 40.0
+    viscous_friction: Annotated[Damping, Field(ge=0)] = 200.0
+    friction_velocity: float = Field(default=2e-3, gt=0, description="m/s")
+    velocity_limit: float = Field(default=10 * _IN, gt=0, description="m/s")
+    kp: float = Field(default=130.0, gt=0, description="1/m")
+    ki: float = Field(default=0.0, ge=0, description="1/(m s)")
+    kd: float = Field(default=0.0, ge=0, description="s/m")
+    derivative_filter_hz: float = Field(default=200.0, gt=0)
+    kdp: float = Field(default=0.0, ge=0, description="ΔP feedback, 1/Pa")
+    dp_highpass_hz: float = Field(default=1.0, gt=0)
+
+    @model_validator(mode="after")
+    def _pressures(self):
+        if self.return_pressure >= self.supply_pressure:
+            raise ValueError("return_pressure must be below supply_pressure")
+        return self
+
+    @property
+    def rated_flow(self) -> float:
+        """Rated flow in m³/s."""
+        return self.rated_flow_gpm * _GPM
+
+
+class ActuatorOverride(_Strict):
+    """Per-actuator overrides: geometry and any hydraulics field."""
+
+    pin: tuple[Length, Length, Length] | None = None
+    base: tuple[Length, Length, Length] | None = None
+    stroke: Annotated[Length, Field(gt=0)] | None = None
+    hydraulics: dict[str, Any] = Field(default_factory=dict)
+
+
+class LinearActuatorConfig(_Strict):
+    """A linear actuator model: ``num/den`` in s (highest power first) and a delay."""
+
+    num: list[float]
+    den: list[float]
+    delay: Annotated[Time, Field(ge=0)] = 0.0
+
+
+class ConverterConfig(_Strict):
+    """An A/D or D/A converter: full-scale range (±), resolution, white noise floor (RMS)."""
+
+    bits: int = Field(default=16, ge=8, le=32)
+    range: float = Field(gt=0, description="± full scale in the channel's SI unit")
+    noise: float = Field(default=0.0, ge=0, description="RMS noise in the channel's SI unit")
+
+
+class ConvertersConfig(_Strict):
+    """Converters of the LVDT and force channels and of the command outputs."""
+
+    lvdt: ConverterConfig = ConverterConfig(range=4 * _IN, noise=2e-4 * _IN)
+    force: ConverterConfig = ConverterConfig(range=2224.0, noise=0.02)
+    command: ConverterConfig = ConverterConfig(range=4 * _IN)
+
+
+class IdentificationConfig(_Strict):
+    """Defaults of the transfer-system identification (uncorrelated BLWN on all actuators)."""
+
+    rms: Annotated[Length, Field(gt=0)] = 0.02 * _IN
+    cutoff_hz: float = Field(default=60.0, gt=0)
+    order: int = Field(default=8, ge=1, le=16)
+    duration: Annotated[Time, Field(gt=0)] = 64.0
+    settle: Annotated[Time, Field(ge=0)] = 2.0
+    nperseg: int = Field(default=4096, ge=64)
+
+
+class LabConfig(_Strict):
+    """The ``[lab]`` section: which backend and, for the virtual lab, the simulated rig."""
+
+    backend: str = "virtual"
+    fs: float = Field(default=1024.0, gt=0, le=65536, description="Control rate, Hz.")
+    substeps: int = Field(default=4, ge=1, le=256, description="RK4 sub-steps per sample.")
+    io_delay_samples: int = Field(default=1, ge=0, le=16)
+    table: Literal["6dof", "uniaxial"] = "6dof"
+    geometry: Literal["exact", "linear"] = "exact"
+    actuator_model: Literal["hydraulic", "linear"] = "hydraulic"
+    payload: bool = True
+    seed: int = 0
+    platen: PlatenConfig = PlatenConfig()
+    fixture: FixtureConfig = FixtureConfig()
+    kinematics: KinematicsConfig = KinematicsConfig()
+    hydraulics: HydraulicsConfig = HydraulicsConfig()
+    actuators: dict[str, ActuatorOverride] = Field(default_factory=dict)
+    linear: dict[str, LinearActuatorConfig] = Field(default_factory=dict)
+    converters: ConvertersConfig = ConvertersConfig()
+    identification: IdentificationConfig = IdentificationConfig()
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        names = ("X1",) if self.table == "uniaxial" else ("X1", "X2", "Y1", "Z1", "Z2", "Z3")
+        for key in self.actuators:
+            if key not in names:
+                raise ValueError(f"actuators: unknown actuator {key!r} (have {', '.join(names)})")
+        for key, ov in self.actuators.items():
+            for field in ov.hydraulics:
+                if field not in HydraulicsConfig.model_fields:
+                    raise ValueError(f"actuators.{key}.hydraulics: unknown field {field!r}")
+            try:
+                HydraulicsConfig.model_validate({**self.hydraulics.model_dump(), **ov.hydraulics})
+            except ValidationError as exc:
+                err = exc.errors()[0]
+                loc = ".".join(str(p) for p in err["loc"])
+                raise ValueError(
+                    f"actuators.{key}.hydraulics.{loc}: {err['msg'].removeprefix('Value error, ')}"
+                ) from None
+        if self.actuator_model == "linear":
+            missing = [n for n in names if n not in self.linear]
+            if missing:
+                raise ValueError(f"linear: actuator_model is 'linear' but {missing} have no model")
+        for key in self.linear:
+            if key not in names:
+                raise ValueError(f"linear: unknown actuator {key!r}")
+        if self.substeps * self.fs < 2048:
+            raise ValueError(
+                f"substeps × fs = {self.substeps * self.fs:g} Hz is too coarse for the "
+                "hydraulics (need ≥ 2048 Hz)"
+            )
+        return self
+
+    def hydraulics_for(self, name: str) -> HydraulicsConfig:
+        """The hydraulics of actuator ``name`` with its overrides applied."""
+        ov = self.actuators.get(name)
+        if ov is None or not ov.hydraulics:
+            return self.hydraulics
+        return HydraulicsConfig.model_validate({**self.hydraulics.model_dump(), **ov.hydraulics})
+
+
+def _loc(loc: tuple) -> str:
+    return ".".join(str(p) for p in loc if not (isinstance(p, str) and p.startswith("function-")))
+
+
+def lab_config_from_dict(data: dict[str, Any] | None, source: str = "lab") -> LabConfig:
+    """Validate the ``[lab]`` mapping; problems become one :class:`ConfigError` naming the
+    field (``lab.hydraulics.bulk_modulus``)."""
+    try:
+        return LabConfig.model_validate(data or {})
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        where = ".".join(p for p in (source, _loc(err["loc"])) if p)
+        msg = err["msg"].removeprefix("Value error, ")
+        if err["type"] == "missing":
+            msg = "required field is missing"
+        elif err["type"] == "extra_forbidden":
+            msg = "unknown field (check spelling)"
+        raise ConfigError(msg, where=where) from None
