@@ -79,7 +79,7 @@ def test_bad_input_raises_data_error_naming_the_problem():
     x = np.zeros((1000, 3))
     x[17, 2] = np.nan
     with pytest.raises(DataError, match=r"x\[b\].*NaN at index 17"):
-        csd_matrix(x, 100.0, nperseg=64, channels=["a", "c", "b"][:2] + ["b"])
+        csd_matrix(x, 100.0, nperseg=64, channels=["a", "c", "b"])
     with pytest.raises(DataError, match="shorter than one segment"):
         csd_matrix(np.ones((100, 2)), 100.0, nperseg=256)
     with pytest.raises(DataError, match="noverlap"):
