@@ -1,0 +1,132 @@
+"""``rths identify``: transfer-system identification on the configured backend [4.5].
+
+Drives all actuators at once with uncorrelated band-limited white noise and writes, to
+``--out``: ``bode.png`` (magnitude, phase and coherence of every actuator, command → LVDT),
+``coherence.png`` (the coherence matrix), ``identification.json`` (per actuator
+``mag_drop_db`` over 1–30 Hz, ``delay_ms`` from the 0–20 Hz phase slope,
+``max_mag_err_db`` over 0–20 Hz, and ``max_offdiag_coherence``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import typer
+
+from rths.cli._common import emit_json, ensure_out_dir, to_json, user_errors
+from rths.errors import ConfigError
+
+__all__ = ["register"]
+
+
+def _plots(ident, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    f = ident.frf.freq
+    sel = (f > 0) & (f <= 60)
+    names = ident.names
+    fig, ax = plt.subplots(3, 1, figsize=(9, 9), sharex=True)
+    for i, n in enumerate(names):
+        h = ident.frf.H[sel, i, i]
+        ax[0].plot(f[sel], 20 * np.log10(np.abs(h)), label=n)
+        ax[1].plot(f[sel], np.degrees(np.unwrap(np.angle(h))), label=n)
+        ax[2].plot(f[sel], ident.frf.coherence[sel, i, i], label=n)
+    ax[0].set_ylabel("magnitude (dB)")
+    ax[1].set_ylabel("phase (deg)")
+    ax[2].set_ylabel("coherence")
+    ax[2].set_xlabel("frequency (Hz)")
+    ax[2].set_ylim(0, 1.05)
+    ax[0].legend(ncol=len(names), fontsize=8)
+    ax[0].set_title(f"Transfer system, command → LVDT, {ident.rms / 0.0254:.3g} in RMS BLWN")
+    for a in ax:
+        a.grid(True, alpha=0.3)
+    paths = [out / "bode.png", out / "coherence.png"]
+    fig.tight_layout()
+    fig.savefig(paths[0], dpi=110)
+    plt.close(fig)
+    fig, a = plt.subplots(figsize=(5.5, 4.5))
+    im = a.imshow(ident.coherence_matrix, vmin=0, vmax=1, cmap="viridis")
+    a.set_xticks(range(len(names)), [f"{n} cmd" for n in names], rotation=45)
+    a.set_yticks(range(len(names)), names)
+    a.set_title("coherence, mean over 1–30 Hz")
+    fig.colorbar(im, ax=a)
+    fig.tight_layout()
+    fig.savefig(paths[1], dpi=110)
+    plt.close(fig)
+    return paths
+
+
+@user_errors
+def identify_command(
+    config: Path = typer.Argument(..., help="Test configuration (TOML) with an optional [lab]."),
+    rms: str = typer.Option(
+        None, "--rms", help="Command RMS per actuator, e.g. '0.02in' (default from the config)."
+    ),
+    payload: bool = typer.Option(
+        None, "--payload/--no-payload", help="Equipment aboard the table (default: config)."
+    ),
+    compensator: Path = typer.Option(
+        None, "--compensator", help="Identify with a compensator in the loop (not yet available)."
+    ),
+    out: Path = typer.Option(..., "--out", help="Output folder for plots and JSON."),
+    seed: int = typer.Option(None, "--seed", help="Noise seed (default: lab.seed)."),
+    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
+) -> None:
+    """Identify the transfer system (uncorrelated BLWN on all actuators at once)."""
+    from rths.io.config import load_config
+    from rths.io.config_lab import lab_config_from_dict
+    from rths.lab.backend import get_backend
+    from rths.lab.identification import identify_transfer_system
+    from rths.models.notional import notional_from_config
+    from rths.units import parse_quantity
+
+    if compensator is not None:
+        raise ConfigError(
+            "identification with a compensator in the loop is not available yet",
+            where="--compensator",
+            hint="compensators arrive with issue 5; identify uncompensated for now",
+        )
+    cfg = load_config(config)
+    lab_cfg = lab_config_from_dict(cfg.lab, source=f"{config}: lab")
+    system = notional_from_config(cfg)
+    rms_m = lab_cfg.identification.rms if rms is None else parse_quantity(rms, "length", "--rms")
+    if not np.isfinite(rms_m) or rms_m <= 0:
+        raise ConfigError(f"must be a positive length, got {rms!r}", where="--rms")
+    out_dir = ensure_out_dir(out)
+    backend = get_backend(lab_cfg.backend, config=lab_cfg, system=system, payload=payload)
+    ic = lab_cfg.identification
+    rng = np.random.default_rng(lab_cfg.seed if seed is None else seed)
+    with backend:
+        ident = identify_transfer_system(
+            backend,
+            rms=rms_m,
+            cutoff_hz=ic.cutoff_hz,
+            order=ic.order,
+            duration=ic.duration,
+            settle=ic.settle,
+            nperseg=ic.nperseg,
+            rng=rng,
+        )
+    result = ident.to_dict()
+    result["payload"] = bool(backend.has_payload) if hasattr(backend, "has_payload") else None
+    figures = _plots(ident, out_dir)
+    result["files"] = [str(p) for p in figures] + [str(out_dir / "identification.json")]
+    (out_dir / "identification.json").write_text(to_json(result) + "\n", encoding="utf-8")
+    if as_json:
+        emit_json(result)
+    else:
+        for n in ident.names:
+            m = ident.metrics[n]
+            typer.echo(
+                f"{n}: drop {m['mag_drop_db']:.1f} dB (1–30 Hz), delay {m['delay_ms']:.1f} ms, "
+                f"max error {m['max_mag_err_db']:.1f} dB (0–20 Hz)"
+            )
+        typer.echo(f"max off-diagonal coherence {ident.max_offdiag_coherence:.3f}; wrote {out_dir}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("identify")(identify_command)
