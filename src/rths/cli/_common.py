@@ -3,18 +3,17 @@
 from __future__ import annotations
 
 import functools
-import json
 import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import typer
 
 from rths.errors import RthsError
+from rths.io.jsonfile import to_json
 
-__all__ = ["emit_json", "ensure_out_dir", "user_errors"]
+__all__ = ["emit_json", "ensure_out_dir", "to_json", "user_errors"]
 
 
 def user_errors(func: Callable) -> Callable:
@@ -29,27 +28,6 @@ def user_errors(func: Callable) -> Callable:
             raise typer.Exit(code=2) from None
 
     return wrapper
-
-
-def _jsonable(obj: Any):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, Path):
-        return str(obj)
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return None
-    return obj
-
-
-def to_json(obj: Any) -> str:
-    """Serialise results (numpy scalars and arrays included) to indented JSON."""
-    return json.dumps(_jsonable(obj), indent=2)
 
 
 def emit_json(obj: Any) -> None:

@@ -44,13 +44,11 @@ __all__ = [
     "assembled_system",
     "coupled_ground_force",
     "interface_coordinates",
+    "physical_frfs",
     "substructure_frfs",
+    "support_frfs",
     "support_state_space",
 ]
-
-
-def _solve_stack(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    return np.linalg.solve(A, B)
 
 
 def _pose_shift(ref: np.ndarray, cg: np.ndarray) -> np.ndarray:
@@ -111,45 +109,64 @@ class SubstructureFRFs:
     ground: list[str]
 
 
+def physical_frfs(
+    system: NotionalSystem, freq: np.ndarray, coordinates: str | Sequence[str] = "points"
+) -> tuple[np.ndarray, np.ndarray]:
+    """Equipment side: dynamic stiffness ``P`` and blocked force ``P_i`` per stage displacement.
+
+    ``P = Z − Z Tₑ Dₑ⁻¹ Tₑᵀ Z`` and ``P_i = Z Tₑ Dₑ⁻¹ w m_s ω²`` in point coordinates, with
+    ``Z = diag(k + iωc)`` of the isolators, ``Dₑ = −ω²Mₑ + Tₑᵀ Z Tₑ`` and ``w`` the exciter's
+    wrench per unit force; projected onto pose coordinates as ``Rᵀ P R``, ``Rᵀ P_i``.
+    """
+    freq = np.asarray(freq, dtype=float)
+    w = 2 * np.pi * freq
+    S, _, _ = interface_coordinates(system, coordinates)
+    eq_sys, Te = rigid_body_on_isolators(system.equipment, system.equipment_isolators)
+    iso = system.equipment_isolators
+    Zi = iso.k_diag + 1j * w[:, None] * iso.c_diag  # (nf, 3n)
+    De_inv = np.linalg.inv(eq_sys.dynamic_stiffness(freq))  # (nf, 6, 6)
+    ZTe = Zi[:, :, None] * Te  # (nf, 3n, 6)
+    P = -(ZTe @ (De_inv @ Te.T)) * Zi[:, None, :]
+    idx = np.arange(Zi.shape[1])
+    P[:, idx, idx] += Zi
+    w_ex = system.exciter.wrench_per_force(system.equipment.cg)
+    Pi = (ZTe @ (De_inv @ w_ex[:, None])) * (system.exciter.mass * w**2)[:, None, None]
+    if S is not None:
+        R = rigid_transform(system.interface_points, system.interface_reference) @ S
+        P, Pi = R.T @ P @ R, R.T @ Pi
+    return P, Pi
+
+
+def support_frfs(
+    system: NotionalSystem, freq: np.ndarray, coordinates: str | Sequence[str] = "points"
+) -> tuple[np.ndarray, np.ndarray]:
+    """Support side: receptance ``N`` and ground-force sensor ``O`` (ground force per F_r).
+
+    ``N = Tₛ Dₛ⁻¹ Tₛᵀ`` and ``O = Z_g T_g Dₛ⁻¹ Tₛᵀ`` with ``Dₛ = −ω²Mₛ + T_gᵀ Z_g T_g``;
+    in pose coordinates ``Tₛ`` is replaced by ``Sᵀ Γ`` (the pose of the interface reference).
+    """
+    freq = np.asarray(freq, dtype=float)
+    w = 2 * np.pi * freq
+    S, _, _ = interface_coordinates(system, coordinates)
+    sup_sys, Tg = rigid_body_on_isolators(system.support, system.support_isolators)
+    iso = system.support_isolators
+    Zg = iso.k_diag + 1j * w[:, None] * iso.c_diag
+    if S is None:
+        Ts = rigid_transform(system.interface_points, system.support.cg)  # (3n, 6)
+    else:
+        Ts = S.T @ _pose_shift(system.interface_reference, system.support.cg)  # (r, 6)
+    Y = np.linalg.inv(sup_sys.dynamic_stiffness(freq)) @ Ts.T  # Dₛ⁻¹ Tₛᵀ
+    return Ts @ Y, (Zg[:, :, None] * Tg) @ Y
+
+
 def substructure_frfs(
     system: NotionalSystem, freq: np.ndarray, coordinates: str | Sequence[str] = "points"
 ) -> SubstructureFRFs:
     """P, N, blocked force and ground-force sensor of ``system`` over ``freq`` (Hz)."""
     freq = np.asarray(freq, dtype=float)
-    w = 2 * np.pi * freq
-    S, names, _ = interface_coordinates(system, coordinates)
-
-    # --- physical substructure: equipment body on its isolators (base = interface points)
-    eq_sys, Te = rigid_body_on_isolators(system.equipment, system.equipment_isolators)
-    Zi = system.equipment_isolators.k_diag + 1j * w[:, None] * system.equipment_isolators.c_diag
-    De = eq_sys.dynamic_stiffness(freq)  # (nf, 6, 6) = −ω²M + Teᵀ Z Te
-    ZTe = Zi[:, :, None] * Te  # (nf, 3n, 6)
-    X = _solve_stack(De, np.swapaxes(ZTe, 1, 2))  # De⁻¹ Teᵀ Z   (nf, 6, 3n)
-    P_pts = np.einsum("fi,ij->fij", Zi, np.eye(Zi.shape[1])) - ZTe @ X
-    w_ex = system.exciter.wrench_per_force(system.equipment.cg)
-    q_blk = _solve_stack(De, np.broadcast_to(w_ex[:, None], (freq.size, 6, 1)))
-    Pi_pts = (ZTe @ q_blk) * (system.exciter.mass * w**2)[:, None, None]
-
-    # --- numerical substructure: support on its ground isolators
-    sup_sys, Tg = rigid_body_on_isolators(system.support, system.support_isolators)
-    Zg = system.support_isolators.k_diag + 1j * w[:, None] * system.support_isolators.c_diag
-    Ds = sup_sys.dynamic_stiffness(freq)
-    ref = system.interface_reference
-    if S is None:
-        Ts = rigid_transform(system.interface_points, system.support.cg)  # (3n, 6)
-        Y = _solve_stack(Ds, np.broadcast_to(Ts.T, (freq.size, *Ts.T.shape)))  # Ds⁻¹ Tsᵀ
-        N = Ts @ Y
-        O = (Zg[:, :, None] * Tg) @ Y
-        P, Pi = P_pts, Pi_pts
-    else:
-        Tref = rigid_transform(system.interface_points, ref)  # points ← pose at ref
-        R = Tref @ S  # (3n, r)
-        G = _pose_shift(ref, system.support.cg)  # pose(ref) = Γ pose(cg)
-        Y = _solve_stack(Ds, np.broadcast_to(G.T @ S, (freq.size, 6, S.shape[1])))
-        N = (S.T @ G) @ Y
-        O = (Zg[:, :, None] * Tg) @ Y
-        P = R.T @ P_pts @ R
-        Pi = R.T @ Pi_pts
+    _, names, _ = interface_coordinates(system, coordinates)
+    P, Pi = physical_frfs(system, freq, coordinates)
+    N, O = support_frfs(system, freq, coordinates)
     return SubstructureFRFs(freq, P, N, Pi, O, names, system.ground_names)
 
 

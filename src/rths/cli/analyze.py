@@ -1,0 +1,58 @@
+"""``rths analyze``: plan a test — coupled vs TPHS vs Darby, f_E, delay sensitivity."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from rths.cli._common import emit_json, ensure_out_dir, user_errors
+
+__all__ = ["print_plan_summary", "register"]
+
+
+def print_plan_summary(summary: dict) -> None:
+    """Human-readable table of a planning summary (rich)."""
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"{summary['name']}: coupled modes (total lateral ground force)")
+    table.add_column("mode")
+    table.add_column("f (Hz)", justify="right")
+    table.add_column("ζ", justify="right")
+    table.add_column("Darby error (dB)", justify="right")
+    for mode, err in zip(summary["coupled_modes"], summary["darby_error_db_at_modes"], strict=True):
+        table.add_row(
+            mode["shape"], f"{mode['f_hz']:.3f}", f"{mode['damping_ratio']:.3f}", f"{err:+.1f}"
+        )
+    console = Console(stderr=True)
+    console.print(table)
+    fe = summary["fe_sdof"]
+    console.print(
+        f"TPHS vs assembled: max relative error {summary['tphs_vs_coupled_max_rel_err']:.2e}; "
+        f"f_E (SDOF {fe['f1_hz']:.2f}/{fe['f2_hz']:.2f} Hz, μ={fe['mass_ratio']:.2f}) = "
+        f"{fe['fe_hz']:.2f} Hz; Darby within {summary['tolerance_db']:g} dB above "
+        f"{summary['fe_observed_hz']:.2f} Hz"
+    )
+
+
+@user_errors
+def analyze_command(
+    config: Path = typer.Argument(..., help="Test configuration (TOML)."),
+    out: Path = typer.Option(..., "--out", help="Folder for figures and summary.json."),
+    as_json: bool = typer.Option(False, "--json", help="Print summary.json on stdout."),
+) -> None:
+    """Frequency-domain planning: ground-force PSD of the coupled system vs TPHS vs Darby,
+    the coupling bandwidth f_E, lateral-only coupling, and TPHS with transfer-system delays."""
+    from rths.report.planning import planning_report
+
+    summary = planning_report(config, ensure_out_dir(out))
+    if as_json:
+        emit_json(summary)
+    else:
+        print_plan_summary(summary)
+        typer.echo(f"wrote {out / 'summary.json'} and figures")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("analyze")(analyze_command)

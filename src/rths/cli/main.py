@@ -1,0 +1,48 @@
+"""The ``rths`` command: one sub-command per step of the RTHS procedure.
+
+Each sub-command lives in its own module of :mod:`rths.cli` and is registered here.
+"""
+
+from __future__ import annotations
+
+import typer
+
+from rths import __version__
+
+app = typer.Typer(
+    name="rths",
+    help="Real-time hybrid substructuring toolkit: plan, identify, compensate, check, run, report.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+def _version(value: bool):
+    if value:
+        typer.echo(f"rths {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(
+        False, "--version", callback=_version, is_eager=True, help="Print the version and exit."
+    ),
+):
+    """Real-time hybrid substructuring toolkit."""
+
+
+def _register() -> None:
+    # One line per command module; each module defines ``register(app)``.
+    from rths.cli import analyze, darby, demo, identify
+
+    for module in (darby, analyze, demo, identify):
+        module.register(app)
+    # -- further command modules register below this line --
+
+
+_register()
+
+if __name__ == "__main__":  # pragma: no cover
+    app()

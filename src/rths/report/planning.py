@@ -1,0 +1,136 @@
+"""Figures of the planning analysis (``rths analyze``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from rths.analysis.planning import PlanResult
+from rths.io.jsonfile import write_json
+from rths.report.plotting import new_figure, save_figure
+
+__all__ = ["write_planning_figures"]
+
+
+def _db(x):
+    return 10 * np.log10(np.maximum(x, 1e-300))
+
+
+def _mark_modes(ax, plan: PlanResult) -> None:
+    for m in plan.modes:
+        ax.axvline(m.freq_hz, color="0.5", lw=0.8, ls=":")
+        ax.annotate(
+            f"{m.freq_hz:.2f} Hz {m.shape}",
+            (m.freq_hz, 0.98),
+            xycoords=("data", "axes fraction"),
+            xytext=(3, 0),
+            textcoords="offset points",
+            va="top",
+            rotation=90,
+            fontsize=7,
+            color="0.3",
+        )
+
+
+def write_planning_figures(plan: PlanResult, out: Path, title: str = "") -> dict[str, Path]:
+    """Write the planning figures to ``out``; returns ``{name: path}``."""
+    out = Path(out)
+    f = plan.freq
+    figs: dict[str, Path] = {}
+
+    fig, ax = new_figure(height=5)
+    ax.plot(f, _db(plan.psd_coupled), "k", lw=2.2, label="coupled (assembled full system)")
+    ax.plot(f, _db(plan.psd_tphs), "C1--", lw=1.4, label="TPHS")
+    ax.plot(f, _db(plan.psd_darby), "C0", lw=1.2, label="Darby / transfer path")
+    fe = plan.fe_sdof.fe_hz
+    ax.axvline(fe, color="C3", lw=1.2, label=f"f_E (SDOF idealisation) = {fe:.2f} Hz")
+    if np.isfinite(plan.fe_observed_hz):
+        ax.axvline(
+            plan.fe_observed_hz,
+            color="C3",
+            ls="--",
+            lw=1.0,
+            label=f"Darby within {plan.tolerance_db:g} dB above {plan.fe_observed_hz:.2f} Hz",
+        )
+    _mark_modes(ax, plan)
+    ax.set(
+        xlabel="frequency (Hz)",
+        ylabel="ground force PSD (dB re 1 N²/Hz)",
+        title=title + " — total lateral force to ground",
+        xlim=(0, f[-1]),
+    )
+    ax.legend(fontsize=8, loc="lower left")
+    figs["ground_force_psd"] = save_figure(fig, out / "ground_force_psd.png")
+
+    fig, ax = new_figure(height=5)
+    ax.plot(f, _db(plan.psd_coupled), "k", lw=2.2, label="coupled, all six directions")
+    ax.plot(
+        f, _db(plan.psd_lateral_only), "C2", lw=1.4, label="coupled in the lateral direction only"
+    )
+    ax.plot(f, _db(plan.psd_darby), "C0", lw=1.0, alpha=0.7, label="Darby")
+    _mark_modes(ax, plan)
+    ax.set(
+        xlabel="frequency (Hz)",
+        ylabel="ground force PSD (dB re 1 N²/Hz)",
+        title=title + " — lateral-only coupling (the source's uniaxial test)",
+        xlim=(0, f[-1]),
+    )
+    ax.legend(fontsize=8, loc="lower left")
+    figs["lateral_only"] = save_figure(fig, out / "lateral_only.png")
+
+    fig, ax = new_figure(height=5)
+    ax.plot(f, _db(plan.psd_coupled), "k", lw=2.2, label="coupled")
+    for i, (d, psd) in enumerate(sorted(plan.psd_delayed.items())):
+        ax.plot(f, _db(psd), color=f"C{i + 1}", lw=1.2, label=f"TPHS, transfer delay {d:g} ms")
+    _mark_modes(ax, plan)
+    ax.set(
+        xlabel="frequency (Hz)",
+        ylabel="ground force PSD (dB re 1 N²/Hz)",
+        title=title + " — sensitivity to transfer-system delay",
+        xlim=(0, f[-1]),
+    )
+    ax.legend(fontsize=8, loc="lower left")
+    figs["delay_sensitivity"] = save_figure(fig, out / "delay_sensitivity.png")
+
+    fig, ax = new_figure(height=4.5)
+    for i, name in enumerate(plan.interface):
+        rms = np.sqrt(np.trapezoid(plan.actuator_psd[:, i], f))
+        if rms > 0:
+            ax.semilogy(f, plan.actuator_psd[:, i], label=f"{name} (RMS {rms:.3g})")
+    ax.set(
+        xlabel="frequency (Hz)",
+        ylabel="PSD (m²/Hz or rad²/Hz)",
+        title=title + " — interface motion the table will be commanded (TPHS)",
+        xlim=(0, f[-1]),
+    )
+    ax.legend(fontsize=8)
+    figs["actuator_psd"] = save_figure(fig, out / "actuator_psd.png")
+    return figs
+
+
+def planning_report(config_path: str | Path, out: str | Path) -> dict:
+    """Plan the test of a config file: figures and ``summary.json`` in ``out``.
+
+    Returns the summary dictionary (also written to ``out/summary.json``).
+    """
+    from rths.analysis.planning import plan_test
+    from rths.io.config import load_config
+    from rths.models.notional import notional_from_config
+
+    cfg = load_config(config_path)
+    system = notional_from_config(cfg)
+    a = cfg.analysis
+    plan = plan_test(system, a.f_max_hz, a.n_freq, tuple(a.delays_ms), a.tolerance_db)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    figs = write_planning_figures(plan, out, title=cfg.name)
+    summary = {
+        "config": str(config_path),
+        "name": cfg.name,
+        "coupling": system.coupling,
+        **plan.summary(),
+        "figures": {k: str(v) for k, v in figs.items()},
+    }
+    write_json(summary, out / "summary.json")
+    return summary
