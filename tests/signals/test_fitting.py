@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from rths.errors import DataError, FitError
@@ -102,6 +102,7 @@ def test_unstable_data_gives_a_stable_model_with_reflected_poles():
     nb=st.integers(0, 3),
     extra=st.integers(0, 3),
 )
+@example(seed=1872766, nb=2, extra=1)  # once gave a pole that re-rooting moved across the axis
 def test_returned_model_is_always_stable(seed, nb, extra):
     rng = np.random.default_rng(seed)
     f = np.sort(rng.uniform(0.1, 100.0, 80))

@@ -357,14 +357,21 @@ def _sk(z, h, w, nb, na, max_iter, tol):
     return poles, it, converged
 
 
-def _stabilise(poles: np.ndarray) -> tuple[np.ndarray, int]:
+_MIN_DAMPING = 1e-6  # smallest damping ratio −Re p/|p| a returned pole may have
+
+
+def _stabilise(poles: np.ndarray, margin: float = _MIN_DAMPING) -> tuple[np.ndarray, int]:
+    """Reflect right-half-plane poles; push (near-)marginal ones to damping ``margin``.
+
+    Returns the poles and the number that were unstable (``Re p >= 0``).
+    """
     p = poles.copy()
-    unstable = p.real >= 0
-    n = int(np.sum(unstable))
-    if n:
-        floor = 1e-9 * np.maximum(np.abs(p[unstable]), 1e-6)
-        p[unstable] = -np.maximum(np.abs(p[unstable].real), floor) + 1j * p[unstable].imag
-    return _conjugate_pairs(p), n
+    n_unstable = int(np.sum(p.real >= 0))
+    floor = margin * np.maximum(np.abs(p), 1e-6)
+    low = p.real > -floor
+    if np.any(low):
+        p[low] = -np.maximum(np.abs(p[low].real), floor[low]) + 1j * p[low].imag
+    return _conjugate_pairs(p), n_unstable
 
 
 def _factors_from_poles(p: np.ndarray):
@@ -631,28 +638,30 @@ def fit_transfer_function(
     if refine and (na > 0 or fit_delay):
         p2, tau2, cost2 = _refine(z, hw, ww, nb, poles, tau_s, fit_delay, tau_max_s, wsc)
         if cost2 is not None and cost2 < cost:
+            p2, _ = _stabilise(p2)
             D2 = np.exp(-z * tau2)
             z2, k2, _, c2 = _numerator_for_poles(z, hw, ww, p2, nb, D2)
-            if c2 <= cost and np.all(p2.real < 0):
+            if c2 <= cost:
                 poles, tau_s, zeros, k, cost, refined = p2, tau2, z2, k2, c2, True
 
-    # unscale: s = w0 z
+    ports = {
+        "input": input if input is not None else Port("u"),
+        "output": output if output is not None else Port("y"),
+    }
+    model = _model(poles, zeros, k, w0, tau_s / w0, ports)
+    margin = _MIN_DAMPING
+    while not model.is_stable():
+        # the monomial coefficients re-rooted by the model moved a barely damped pole
+        # across the axis: add damping and re-solve the numerator
+        margin *= 10
+        if margin > 1e-2:  # pragma: no cover - not seen in practice
+            raise FitError("could not obtain a stable model from the fitted poles")
+        poles, _ = _stabilise(poles, margin)
+        zeros, k, _, cost = _numerator_for_poles(z, hw, ww, poles, nb, np.exp(-z * tau_s))
+        model = _model(poles, zeros, k, w0, tau_s / w0, ports)
     poles_s = poles * w0
     zeros_s = zeros * w0
-    num = (
-        np.real(k * w0 ** (poles.size - zeros.size) * np.poly(zeros_s))
-        if zeros.size
-        else (np.array([k * w0**poles.size]))
-    )
-    den = np.real(np.poly(poles_s)) if poles.size else np.array([1.0])
     tau = tau_s / w0
-    model = TransferFunction(
-        np.atleast_1d(num),
-        den,
-        delay=float(tau),
-        input=input if input is not None else Port("u"),
-        output=output if output is not None else Port("y"),
-    )
     g = model.frequency_response(f)
     return RationalFit(
         model=model,
@@ -669,6 +678,17 @@ def fit_transfer_function(
         refined=refined,
         freq_scale=float(w0),
     )
+
+
+def _model(poles, zeros, k, w0, delay, ports) -> TransferFunction:
+    """Monomial model in ``s = w0·z`` from scaled poles, zeros and gain."""
+    num = (
+        np.real(k * w0 ** (poles.size - zeros.size) * np.poly(zeros * w0))
+        if zeros.size
+        else np.array([k * w0**poles.size])
+    )
+    den = np.real(np.poly(poles * w0)) if poles.size else np.array([1.0])
+    return TransferFunction(np.atleast_1d(num), den, delay=float(delay), **ports)
 
 
 def _actuator_response(x, s):
