@@ -43,6 +43,7 @@ __all__ = [
     "SubstructureFRFs",
     "assembled_system",
     "coupled_ground_force",
+    "equipment_state_space",
     "interface_coordinates",
     "physical_frfs",
     "substructure_frfs",
@@ -211,14 +212,14 @@ def coupled_ground_force(system: NotionalSystem, freq: np.ndarray) -> np.ndarray
 
 
 def support_state_space(
-    system: NotionalSystem, coordinates: str | Sequence[str] = "6dof"
+    system: NotionalSystem, coordinates: str | Sequence[str] = "6dof", velocity: bool = False
 ) -> StateSpace:
     """The numerical substructure as a continuous state-space model.
 
     Inputs are the interface forces in ``coordinates`` (wrench components about the interface
     reference for pose coordinates, point forces for ``"points"``); outputs are the interface
-    displacements in the same coordinates followed by the ground forces ``G1x … G4z`` (N).
-    States: support CG pose and its rate (12).
+    displacements in the same coordinates, then the ground forces ``G1x … G4z`` (N), then —
+    with ``velocity=True`` — the interface velocities. States: support CG pose and rate (12).
     """
     S, names, units = interface_coordinates(system, coordinates)
     sup_sys, Tg = rigid_body_on_isolators(system.support, system.support_isolators)
@@ -236,10 +237,61 @@ def support_state_space(
     kg, cg = system.support_isolators.k_diag, system.support_isolators.c_diag
     C_ground = np.hstack([kg[:, None] * Tg, cg[:, None] * Tg])
     C = np.vstack([np.hstack([out_disp, np.zeros_like(out_disp)]), C_ground])
-    D = np.zeros((C.shape[0], B.shape[1]))
     inputs = tuple(Port(f"F_{n}", u) for n, u in zip(names, in_units, strict=True))
     outputs = tuple(Port(n, u) for n, u in zip(names, units, strict=True)) + tuple(
         Port(n, "N") for n in system.ground_names
     )
+    if velocity:
+        C = np.vstack([C, np.hstack([np.zeros_like(out_disp), out_disp])])
+        outputs += tuple(Port(f"v_{n}", f"{u}/s") for n, u in zip(names, units, strict=True))
+    D = np.zeros((C.shape[0], B.shape[1]))
     states = tuple(f"F{n}" for n in POSE_NAMES) + tuple(f"dF{n}" for n in POSE_NAMES)
+    return StateSpace(A, B, C, D, None, inputs, outputs, states)
+
+
+def equipment_state_space(
+    system: NotionalSystem, coordinates: str | Sequence[str] = "6dof"
+) -> StateSpace:
+    """The physical substructure as a continuous state-space model (for loop analysis).
+
+    Inputs: interface (base) displacement ``x_b`` and velocity ``v_b`` in ``coordinates``,
+    then the exciter's stage acceleration ``a_s`` (m/s²). Output: the interface force
+    ``F_r`` the equipment exerts on its base, in the same coordinates (point forces, or the
+    resultant wrench about the interface reference). States: equipment CG pose and rate.
+
+    In the frequency domain with ``v_b = iω x_b`` and ``a_s = −ω² u`` it reproduces
+    ``F_r = P_i u − P x_b`` of :func:`physical_frfs`.
+    """
+    S, names, units = interface_coordinates(system, coordinates)
+    eq_sys, Te = rigid_body_on_isolators(system.equipment, system.equipment_isolators)
+    iso = system.equipment_isolators
+    k, c = iso.k_diag, iso.c_diag
+    R = (
+        np.eye(Te.shape[0])
+        if S is None
+        else (rigid_transform(system.interface_points, system.interface_reference) @ S)
+    )
+    r = R.shape[1]
+    Minv = np.linalg.inv(eq_sys.M)
+    w_ex = system.exciter.wrench_per_force(system.equipment.cg)
+    # M q̈ = −Teᵀ[K(Te q − R x_b) + C(Te q̇ − R v_b)] − m_s a_s w
+    A = np.block([[np.zeros((6, 6)), np.eye(6)], [-Minv @ eq_sys.K, -Minv @ eq_sys.C]])
+    B = np.zeros((12, 2 * r + 1))
+    B[6:, :r] = Minv @ Te.T @ (k[:, None] * R)
+    B[6:, r : 2 * r] = Minv @ Te.T @ (c[:, None] * R)
+    B[6:, 2 * r] = -system.exciter.mass * (Minv @ w_ex)
+    # F_r = Rᵀ[K(Te q − R x_b) + C(Te q̇ − R v_b)]
+    C = np.hstack([R.T @ (k[:, None] * Te), R.T @ (c[:, None] * Te)])
+    D = np.zeros((r, 2 * r + 1))
+    D[:, :r] = -R.T @ (k[:, None] * R)
+    D[:, r : 2 * r] = -R.T @ (c[:, None] * R)
+    force_units = ["N"] * r if S is None else [WRENCH_UNITS[POSE_NAMES.index(n)] for n in names]
+    vel_units = [u + "/s" for u in units]
+    inputs = (
+        tuple(Port(f"x_{n}", u) for n, u in zip(names, units, strict=True))
+        + tuple(Port(f"v_{n}", u) for n, u in zip(names, vel_units, strict=True))
+        + (Port("a_stage", "m/s^2"),)
+    )
+    outputs = tuple(Port(f"F_{n}", u) for n, u in zip(names, force_units, strict=True))
+    states = tuple(f"E{n}" for n in POSE_NAMES) + tuple(f"dE{n}" for n in POSE_NAMES)
     return StateSpace(A, B, C, D, None, inputs, outputs, states)
