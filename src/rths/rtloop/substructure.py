@@ -1,0 +1,174 @@
+"""The numerical substructure as an exact, block-diagonal (modal) discrete-time model.
+
+A continuous model ``ẋ = A x + B u``, ``y = C x + D u`` is brought to real modal form
+(1×1 blocks for real poles, 2×2 blocks ``[[σ, ω], [−ω, σ]]`` for complex pairs) and each
+block is discretised exactly for a zero-order-hold input at the loop rate:
+``A_d = e^{A_b h}``, ``B_d = A_b⁻¹ (e^{A_b h} − I) B_b`` (``h B_b`` for a zero pole). One step
+then costs O(n_states · (n_in + n_out)) instead of O(n_states²), so large FE-derived models
+grow with their number of modes.
+
+Step convention (the loop's order): with ``u[k]`` held over ``[t_k, t_k+1]``,
+``x[k+1] = A_d x[k] + B_d u[k]`` and the output returned is ``y[k+1] = C x[k+1] + D u[k]``
+— the response at the end of the interval, which the loop commands next.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from rths.errors import ModelError
+from rths.models.lti import StateSpace
+
+__all__ = ["ModalSubstructure", "modal_step"]
+
+
+def _real_blocks(A: np.ndarray, tol: float = 1e-9):
+    """Real modal transform ``T`` (``T⁻¹ A T`` block diagonal) and block sizes."""
+    lam, V = np.linalg.eig(A)
+    if np.linalg.cond(V) > 1e10:
+        raise ModelError(
+            "the numerical substructure's A matrix is defective (repeated poles without a "
+            "full set of eigenvectors); a modal form does not exist"
+        )
+    cols, sizes, used = [], [], np.zeros(lam.size, bool)
+    order = np.argsort(np.abs(lam))
+    for i in order:
+        if used[i]:
+            continue
+        scale = max(1.0, abs(lam[i]))
+        if abs(lam[i].imag) <= tol * scale:
+            cols.append(V[:, i].real / np.linalg.norm(V[:, i].real))
+            used[i] = True
+            sizes.append(1)
+        else:
+            cand = np.where(~used & (np.abs(lam - np.conj(lam[i])) <= 1e-6 * scale))[0]
+            cand = cand[cand != i]
+            if cand.size == 0:
+                raise ModelError("complex pole without its conjugate: A is not real")
+            j = cand[0]
+            k = i if lam[i].imag > 0 else j
+            used[i] = used[j] = True
+            v = V[:, k]
+            cols.extend([v.real, v.imag])
+            sizes.append(2)
+    return np.column_stack(cols), np.array(sizes, dtype=np.int64)
+
+
+@dataclass(frozen=True, eq=False)
+class ModalSubstructure:
+    """Exact ZOH discretisation of a model in real block-diagonal form.
+
+    Attributes
+    ----------
+    starts, sizes : (n_blocks,) int64
+        First state and size (1 or 2) of each block.
+    Ad : (n_blocks, 2, 2)
+        Discrete block matrices (only ``[0, 0]`` used for 1×1 blocks).
+    Bd : (n_states, n_in), C : (n_out, n_states), D : (n_out, n_in)
+    T : (n_states, n_states)
+        Modal transform (``x_original = T x_modal``).
+    dt : float
+    model : StateSpace
+        The continuous model it came from (ports included).
+    """
+
+    starts: np.ndarray
+    sizes: np.ndarray
+    Ad: np.ndarray
+    Bd: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    T: np.ndarray
+    dt: float
+    model: StateSpace
+
+    @classmethod
+    def from_state_space(cls, model: StateSpace, fs: float) -> ModalSubstructure:
+        """Discretise a continuous ``model`` at ``fs`` (Hz) in modal form."""
+        if model.dt is not None:
+            raise ModelError("the numerical substructure must be given in continuous time")
+        if not fs > 0:
+            raise ModelError(f"loop rate must be positive, got {fs}")
+        h = 1.0 / fs
+        T, sizes = _real_blocks(model.A)
+        Ti = np.linalg.inv(T)
+        Am, Bm, Cm = Ti @ model.A @ T, Ti @ model.B, model.C @ T
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+        Ad = np.zeros((sizes.size, 2, 2))
+        Bd = np.zeros_like(Bm)
+        for b, (s, n) in enumerate(zip(starts, sizes, strict=True)):
+            blk = Am[s : s + n, s : s + n]
+            if n == 1:
+                lam = blk[0, 0]
+                e = np.exp(lam * h)
+                Ad[b, 0, 0] = e
+                Bd[s] = (e - 1.0) / lam * Bm[s] if abs(lam * h) > 1e-12 else h * Bm[s]
+            else:
+                sig = 0.5 * (blk[0, 0] + blk[1, 1])
+                om = 0.5 * (blk[0, 1] - blk[1, 0])
+                e = np.exp(sig * h)
+                c, sn = np.cos(om * h), np.sin(om * h)
+                E = e * np.array([[c, sn], [-sn, c]])
+                Ad[b] = E
+                Bd[s : s + 2] = np.linalg.solve(blk, (E - np.eye(2)) @ Bm[s : s + 2])
+        return cls(starts, sizes, Ad, Bd, np.ascontiguousarray(Cm), model.D.copy(), T, h, model)
+
+    @property
+    def n_states(self) -> int:
+        return int(self.Bd.shape[0])
+
+    def dense(self) -> StateSpace:
+        """The same discrete model as dense matrices (for checks and analysis)."""
+        n = self.n_states
+        A = np.zeros((n, n))
+        for b, (s, k) in enumerate(zip(self.starts, self.sizes, strict=True)):
+            A[s : s + k, s : s + k] = self.Ad[b, :k, :k]
+        m = self.model
+        return StateSpace(A, self.Bd, self.C, self.D, self.dt, m.inputs, m.outputs)
+
+    def simulate(self, u: np.ndarray) -> np.ndarray:
+        """Run the compiled step over inputs ``(n_steps, n_in)``; returns ``y[k+1]`` rows."""
+        u = np.ascontiguousarray(u, dtype=float)
+        x = np.zeros(self.n_states)
+        xn = np.zeros_like(x)
+        y = np.zeros((u.shape[0], self.C.shape[0]))
+        for k in range(u.shape[0]):
+            modal_step(self.starts, self.sizes, self.Ad, self.Bd, self.C, self.D, x, xn, u[k], y[k])
+            x, xn = xn, x
+        return y
+
+
+@njit(cache=True)
+def modal_step(starts, sizes, Ad, Bd, C, D, x, x_next, u, y):  # pragma: no cover - compiled
+    """One exact ZOH step in block form: ``x_next = A_d x + B_d u``, ``y = C x_next + D u``.
+
+    All arrays are preallocated; nothing is allocated here. ``x`` and ``x_next`` must be
+    distinct; the caller swaps them.
+    """
+    m = u.shape[0]
+    for b in range(starts.shape[0]):
+        s = starts[b]
+        if sizes[b] == 1:
+            acc = Ad[b, 0, 0] * x[s]
+            for j in range(m):
+                acc += Bd[s, j] * u[j]
+            x_next[s] = acc
+        else:
+            a0 = Ad[b, 0, 0] * x[s] + Ad[b, 0, 1] * x[s + 1]
+            a1 = Ad[b, 1, 0] * x[s] + Ad[b, 1, 1] * x[s + 1]
+            for j in range(m):
+                a0 += Bd[s, j] * u[j]
+                a1 += Bd[s + 1, j] * u[j]
+            x_next[s] = a0
+            x_next[s + 1] = a1
+    n = x.shape[0]
+    for i in range(C.shape[0]):
+        acc = 0.0
+        for j in range(n):
+            acc += C[i, j] * x_next[j]
+        for j in range(m):
+            acc += D[i, j] * u[j]
+        y[i] = acc
