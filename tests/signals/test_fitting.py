@@ -136,6 +136,17 @@ def test_fixed_and_fitted_delay():
     np.testing.assert_allclose(fitted.frequency_response(F), H, rtol=1e-4)
 
 
+def test_fitted_delay_with_noise_is_not_absorbed_by_the_fast_pole():
+    """Delay and the 80 Hz pole trade off in a 0–60 Hz band; the fit must find the delay."""
+    rng = np.random.default_rng(21)
+    H = _response(ACTUATOR_POLES, [], ACTUATOR_GAIN, F) * np.exp(-2j * np.pi * F * 0.02)
+    H *= 1 + 0.03 * rng.standard_normal(F.size)
+    fit = fit_transfer_function(F, H, 0, 4, np.full(F.size, 0.9), band=(0.5, 60), fit_delay=True)
+    assert fit.delay == pytest.approx(0.02, abs=1e-3)
+    assert _pole_error(fit.poles[np.abs(fit.poles.imag) > 0], ACTUATOR_POLES[2:]) < 0.02
+    assert fit.weighted_error < 0.04  # the noise level, not a local minimum
+
+
 def test_constrained_actuator_form():
     a, wn, zeta, tau = 2 * np.pi * 30, 2 * np.pi * 12, 0.4, 0.02
     s = 2j * np.pi * F

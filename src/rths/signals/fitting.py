@@ -550,9 +550,10 @@ def fit_transfer_function(
     delay : float, optional
         Known pure delay in s, held fixed.
     fit_delay : bool
-        Fit the delay as well (grid search on ``[0, max_delay]``, then refinement).
+        Fit the delay as well: a grid search on ``[0, max_delay]`` with SK fits, then the
+        refinement from the three deepest local minima of the grid.
     max_delay : float, optional
-        Upper bound of a fitted delay, s; default one period of the highest weighted
+        Upper bound of a fitted delay, s; default two periods of the highest weighted
         frequency.
     refine : bool
         Run the output-error refinement after the SK iterations.
@@ -605,44 +606,53 @@ def fit_transfer_function(
     z = 2j * np.pi * fw / w0
     wsc = np.sqrt(np.sum(ww * np.abs(hw) ** 2)) or 1.0
 
+    def solve(tau_s: float, tau_max_s: float):
+        """SK + stabilisation + (optional) refinement for a starting delay (scaled)."""
+        D = np.exp(-z * tau_s)
+        poles, iterations, converged = _sk(z, hw * np.conj(D), ww, nb, na, max_iter, tol)
+        poles, reflected = _stabilise(poles)
+        zeros, k, _, cost = _numerator_for_poles(z, hw, ww, poles, nb, D)
+        refined = False
+        if refine and (na > 0 or fit_delay):
+            p2, tau2, cost2 = _refine(z, hw, ww, nb, poles, tau_s, fit_delay, tau_max_s, wsc)
+            if cost2 is not None and cost2 < cost:
+                p2, _ = _stabilise(p2)
+                z2, k2, _, c2 = _numerator_for_poles(z, hw, ww, p2, nb, np.exp(-z * tau2))
+                if c2 <= cost:
+                    poles, tau_s, zeros, k, cost, refined = p2, tau2, z2, k2, c2, True
+        return cost, poles, zeros, k, tau_s, iterations, converged, reflected, refined
+
     if fit_delay:
-        tmax = (1.0 / fw.max() if fw.max() > 0 else 1.0) if max_delay is None else max_delay
+        if max_delay is None:
+            tmax = 2.0 / fw.max() if fw.max() > 0 else 1.0
+        else:
+            tmax = float(max_delay)
         if not (np.isfinite(tmax) and tmax > 0):
             raise DataError(f"max_delay must be positive, got {max_delay}")
         grid = np.linspace(0.0, tmax, 65)
-        best = None
-        for tau in grid:
+        costs = np.full(grid.size, np.inf)
+        for n, tau in enumerate(grid):
             D = np.exp(-z * tau * w0)
             try:
                 p, _, _ = _sk(z, hw * np.conj(D), ww, nb, na, min(max_iter, 15), tol)
                 p, _ = _stabilise(p)
-                _, _, _, cost = _numerator_for_poles(z, hw, ww, p, nb, D)
+                costs[n] = _numerator_for_poles(z, hw, ww, p, nb, D)[3]
             except FitError:
                 continue
-            if best is None or cost < best[0]:
-                best = (cost, tau)
-        if best is None:  # pragma: no cover - every grid point failed
+        if not np.any(np.isfinite(costs)):  # pragma: no cover - every grid point failed
             raise FitError("no delay in the search range gives a fit")
-        tau_s = best[1] * w0
-        tau_max_s = tmax * w0
+        # refine from the three deepest local minima of the grid: the delay trades off
+        # against fast poles, so the global one is not always the deepest on the grid
+        padded = np.concatenate([[np.inf], costs, [np.inf]])
+        minima = [n for n in range(grid.size) if padded[n + 1] <= min(padded[n], padded[n + 2])]
+        starts = sorted(minima, key=lambda n: costs[n])[:3]
+        best = min(
+            (solve(grid[n] * w0, tmax * w0) for n in starts if np.isfinite(costs[n])),
+            key=lambda r: r[0],
+        )
     else:
-        tau_s = 0.0 if delay is None else float(delay) * w0
-        tau_max_s = 0.0
-
-    D = np.exp(-z * tau_s)
-    poles, iterations, converged = _sk(z, hw * np.conj(D), ww, nb, na, max_iter, tol)
-    poles, reflected = _stabilise(poles)
-    zeros, k, _, cost = _numerator_for_poles(z, hw, ww, poles, nb, D)
-
-    refined = False
-    if refine and (na > 0 or fit_delay):
-        p2, tau2, cost2 = _refine(z, hw, ww, nb, poles, tau_s, fit_delay, tau_max_s, wsc)
-        if cost2 is not None and cost2 < cost:
-            p2, _ = _stabilise(p2)
-            D2 = np.exp(-z * tau2)
-            z2, k2, _, c2 = _numerator_for_poles(z, hw, ww, p2, nb, D2)
-            if c2 <= cost:
-                poles, tau_s, zeros, k, cost, refined = p2, tau2, z2, k2, c2, True
+        best = solve(0.0 if delay is None else float(delay) * w0, 0.0)
+    _, poles, zeros, k, tau_s, iterations, converged, reflected, refined = best
 
     ports = {
         "input": input if input is not None else Port("u"),
@@ -657,7 +667,7 @@ def fit_transfer_function(
         if margin > 1e-2:  # pragma: no cover - not seen in practice
             raise FitError("could not obtain a stable model from the fitted poles")
         poles, _ = _stabilise(poles, margin)
-        zeros, k, _, cost = _numerator_for_poles(z, hw, ww, poles, nb, np.exp(-z * tau_s))
+        zeros, k, _, _ = _numerator_for_poles(z, hw, ww, poles, nb, np.exp(-z * tau_s))
         model = _model(poles, zeros, k, w0, tau_s / w0, ports)
     poles_s = poles * w0
     zeros_s = zeros * w0
@@ -741,7 +751,7 @@ def fit_actuator(
     s = 2j * np.pi * f[sel]
     hw, sw = h[sel], np.sqrt(w[sel])
     wsc = np.sqrt(np.sum(w[sel] * np.abs(hw) ** 2)) or 1.0
-    tmax = (1.0 / f[sel].max()) if max_delay is None else float(max_delay)
+    tmax = (2.0 / f[sel].max()) if max_delay is None else float(max_delay)
 
     p = start.poles
     candidates = []
