@@ -13,6 +13,7 @@ __all__ = [
     "DataError",
     "FitError",
     "ModelError",
+    "RecordingError",
     "RthsError",
     "SafetyAbort",
     "StabilityError",
@@ -69,6 +70,10 @@ class StabilityError(RthsError):
 
 class BackendError(RthsError):
     """A lab backend is unknown, misconfigured or stopped answering."""
+
+
+class RecordingError(RthsError):
+    """A run recording cannot keep up, its writer process stopped, or it was misused."""
 
 
 class SafetyAbort(RthsError):
