@@ -35,9 +35,9 @@ def _root(
 
 def _register() -> None:
     # One line per command module; each module defines ``register(app)``.
-    from rths.cli import analyze, darby, demo, identify
+    from rths.cli import analyze, darby, demo, fit, identify
 
-    for module in (darby, analyze, demo, identify):
+    for module in (darby, analyze, demo, identify, fit):
         module.register(app)
     # -- further command modules register below this line --
 
