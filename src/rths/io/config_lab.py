@@ -32,6 +32,7 @@ from rths.errors import ConfigError
 from rths.units import parse_quantity
 
 __all__ = [
+    "DEFAULT_ACTUATOR_OVERRIDES",
     "ActuatorOverride",
     "ConverterConfig",
     "ConvertersConfig",
@@ -99,7 +100,7 @@ class FixtureConfig(_Strict):
         Annotated[Length, Field(gt=0)],
         Annotated[Length, Field(gt=0)],
         Annotated[Length, Field(gt=0)],
-    ] = (24 * _IN, 24 * _IN, 0.5 * _IN)
+    ] = (24 * _IN, 24 * _IN, 0.75 * _IN)
     density: Annotated[Density, Field(gt=0)] = 7850.0
     sensor_mass: Annotated[Mass, Field(ge=0)] = Field(
         default=1.0, description="All four sensors together."
@@ -112,8 +113,8 @@ class FixtureConfig(_Strict):
 class KinematicsConfig(_Strict):
     """Actuator layout: pins of [Table 4.1] and our base points (see ``shorewestern_geometry``)."""
 
-    horizontal_length: Annotated[Length, Field(gt=0)] = 40 * _IN
-    vertical_length: Annotated[Length, Field(gt=0)] = 30 * _IN
+    horizontal_length: Annotated[Length, Field(gt=0)] = 60 * _IN
+    vertical_length: Annotated[Length, Field(gt=0)] = 60 * _IN
     stroke_horizontal: Annotated[Length, Field(gt=0)] = 3.0 * _IN
     stroke_vertical: Annotated[Length, Field(gt=0)] = 2.5 * _IN
 
@@ -208,12 +209,21 @@ class IdentificationConfig(_Strict):
     nperseg: int = Field(default=4096, ge=64)
 
 
+#: Per-channel tuning of the simulated servo controller, merged under the user's overrides:
+#: Y1 (one actuator on its axis, the softest oil column) runs with ΔP stabilisation.
+DEFAULT_ACTUATOR_OVERRIDES: dict[str, dict[str, Any]] = {"Y1": {"hydraulics": {"kdp": 5e-8}}}
+
+
 class LabConfig(_Strict):
-    """The ``[lab]`` section: which backend and, for the virtual lab, the simulated rig."""
+    """The ``[lab]`` section: which backend and, for the virtual lab, the simulated rig.
+
+    ``actuators`` overrides are merged over :data:`DEFAULT_ACTUATOR_OVERRIDES` (for the
+    6-DOF table); set a field explicitly to replace a default.
+    """
 
     backend: str = "virtual"
     fs: float = Field(default=1024.0, gt=0, le=65536, description="Control rate, Hz.")
-    substeps: int = Field(default=4, ge=1, le=256, description="RK4 sub-steps per sample.")
+    substeps: int = Field(default=2, ge=1, le=256, description="RK4 sub-steps per sample.")
     io_delay_samples: int = Field(default=1, ge=0, le=16)
     table: Literal["6dof", "uniaxial"] = "6dof"
     geometry: Literal["exact", "linear"] = "exact"
@@ -228,6 +238,18 @@ class LabConfig(_Strict):
     linear: dict[str, LinearActuatorConfig] = Field(default_factory=dict)
     converters: ConvertersConfig = ConvertersConfig()
     identification: IdentificationConfig = IdentificationConfig()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _default_overrides(cls, data):
+        if not isinstance(data, dict) or data.get("table", "6dof") != "6dof":
+            return data
+        acts = dict(data.get("actuators") or {})
+        for name, default in DEFAULT_ACTUATOR_OVERRIDES.items():
+            user = dict(acts.get(name) or {})
+            hyd = {**default.get("hydraulics", {}), **dict(user.get("hydraulics") or {})}
+            acts[name] = {**user, "hydraulics": hyd}
+        return {**data, "actuators": acts}
 
     @model_validator(mode="after")
     def _consistent(self):

@@ -35,6 +35,8 @@ __all__ = [
 ]
 
 N_ACT_STATES = 7
+# fast-math without the no-NaN/no-Inf assumptions (the NaN guard must keep working)
+_FM = {"nsz", "arcp", "contract", "afn", "reassoc"}
 ENERGY_NAMES = (
     "pump",
     "orifice",
@@ -55,7 +57,7 @@ FLAG_STROKE = 8  # an actuator's measured extension exceeded its stroke
 FLAG_NONFINITE = 16  # the state became non-finite; the run stopped
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", fastmath=_FM)
 def _sqrt_law(dp, pt):
     # sign(dp)·sqrt(|dp|), linear below the laminar transition pt (continuous at pt)
     a = abs(dp)
@@ -65,7 +67,7 @@ def _sqrt_law(dp, pt):
     return r if dp > 0 else -r
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", fastmath=_FM)
 def _geometry(qb, pins, bases, L0, Jlin, exact, dl, J, R, dR):
     """Actuator length changes ``dl`` and Jacobian rows ``J`` (n_act × 6) at pose ``qb``."""
     na = pins.shape[0]
@@ -137,7 +139,7 @@ def _geometry(qb, pins, bases, L0, Jlin, exact, dl, J, R, dR):
             J[i, 3 + k] = u0 * w0 + u1 * w1 + u2 * w2
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", fastmath=_FM)
 def _structure(
     x,
     fexc,
@@ -215,7 +217,7 @@ def _structure(
     scratch[9] = p_exc
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", fastmath=_FM)
 def _deriv_hydraulic(
     x,
     cmd,
@@ -285,12 +287,11 @@ def _deriv_hydraulic(
     p_fric = 0.0
     p_pist = 0.0
     for i in range(na):
-        h = hyd[i]
-        kp, ki, kd, wd = h[0], h[1], h[2], h[3]
-        wv, zv, ul, kv, pt = h[4], h[5], h[6], h[7], h[8]
-        A, V0, beta, ps, pr, cl = h[9], h[10], h[11], h[12], h[13], h[14]
-        fc, vs, bvis = h[15], h[16], h[17]
-        kdp, wp = h[20], h[21]
+        kp, ki, kd, wd = hyd[i, 0], hyd[i, 1], hyd[i, 2], hyd[i, 3]
+        wv, zv, ul, kv, pt = hyd[i, 4], hyd[i, 5], hyd[i, 6], hyd[i, 7], hyd[i, 8]
+        A, V0, beta, ps, pr = hyd[i, 9], hyd[i, 10], hyd[i, 11], hyd[i, 12], hyd[i, 13]
+        cl, fc, vs, bvis = hyd[i, 14], hyd[i, 15], hyd[i, 16], hyd[i, 17]
+        kdp, wp = hyd[i, 20], hyd[i, 21]
         o = 24 + N_ACT_STATES * i
         xv = x[o]
         xvd = x[o + 1]
@@ -364,7 +365,7 @@ def _deriv_hydraulic(
         dx[ne0 + 8] = p_pist
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_FM)
 def _sensor_forces(
     x, qb, vb, iso_Te, iso_Tb, iso_k, iso_c, ground_T, ground_k, ground_c, force, ground
 ):
@@ -384,7 +385,7 @@ def _sensor_forces(
         ground[j] = ground_k[j] * d + ground_c[j] * dd
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_FM)
 def simulate_hydraulic(
     x,
     cmd,
@@ -429,10 +430,7 @@ def simulate_hydraulic(
     na = pins.shape[0]
     ns = x.shape[0]
     h = dt / nsub
-    k1 = np.empty(ns)
-    k2 = np.empty(ns)
-    k3 = np.empty(ns)
-    k4 = np.empty(ns)
+    kk = np.zeros((4, ns))
     xt = np.empty(ns)
     dl = np.empty(na)
     J = np.empty((na, 6))
@@ -440,11 +438,6 @@ def simulate_hydraulic(
     dR = np.empty((3, 3, 3))
     Qb = np.empty(6)
     scratch = np.zeros(10)
-    for k in range(ns):
-        k1[k] = 0.0
-        k2[k] = 0.0
-        k3[k] = 0.0
-        k4[k] = 0.0
     for s in range(n):
         # --- record at the start of the interval
         if na > 0:
@@ -496,138 +489,52 @@ def simulate_hydraulic(
         c = cmd[s]
         f = fexc[s]
         for _ in range(nsub):
-            _deriv_hydraulic(
-                x,
-                c,
-                f,
-                base_minv,
-                base_c,
-                ground_T,
-                ground_k,
-                ground_c,
-                eq_minv,
-                exc_w,
-                iso_Te,
-                iso_Tb,
-                iso_k,
-                iso_c,
-                pins,
-                bases,
-                L0,
-                Jlin,
-                exact,
-                hyd,
-                energy_on,
-                k1,
-                dl,
-                J,
-                R,
-                dR,
-                Qb,
-                scratch,
-            )
+            for stage in range(4):
+                if stage == 0:
+                    for k in range(ns):
+                        xt[k] = x[k]
+                elif stage == 3:
+                    for k in range(ns):
+                        xt[k] = x[k] + h * kk[2, k]
+                else:
+                    for k in range(ns):
+                        xt[k] = x[k] + 0.5 * h * kk[stage - 1, k]
+                _deriv_hydraulic(
+                    xt,
+                    c,
+                    f,
+                    base_minv,
+                    base_c,
+                    ground_T,
+                    ground_k,
+                    ground_c,
+                    eq_minv,
+                    exc_w,
+                    iso_Te,
+                    iso_Tb,
+                    iso_k,
+                    iso_c,
+                    pins,
+                    bases,
+                    L0,
+                    Jlin,
+                    exact,
+                    hyd,
+                    energy_on,
+                    kk[stage],
+                    dl,
+                    J,
+                    R,
+                    dR,
+                    Qb,
+                    scratch,
+                )
             for k in range(ns):
-                xt[k] = x[k] + 0.5 * h * k1[k]
-            _deriv_hydraulic(
-                xt,
-                c,
-                f,
-                base_minv,
-                base_c,
-                ground_T,
-                ground_k,
-                ground_c,
-                eq_minv,
-                exc_w,
-                iso_Te,
-                iso_Tb,
-                iso_k,
-                iso_c,
-                pins,
-                bases,
-                L0,
-                Jlin,
-                exact,
-                hyd,
-                energy_on,
-                k2,
-                dl,
-                J,
-                R,
-                dR,
-                Qb,
-                scratch,
-            )
-            for k in range(ns):
-                xt[k] = x[k] + 0.5 * h * k2[k]
-            _deriv_hydraulic(
-                xt,
-                c,
-                f,
-                base_minv,
-                base_c,
-                ground_T,
-                ground_k,
-                ground_c,
-                eq_minv,
-                exc_w,
-                iso_Te,
-                iso_Tb,
-                iso_k,
-                iso_c,
-                pins,
-                bases,
-                L0,
-                Jlin,
-                exact,
-                hyd,
-                energy_on,
-                k3,
-                dl,
-                J,
-                R,
-                dR,
-                Qb,
-                scratch,
-            )
-            for k in range(ns):
-                xt[k] = x[k] + h * k3[k]
-            _deriv_hydraulic(
-                xt,
-                c,
-                f,
-                base_minv,
-                base_c,
-                ground_T,
-                ground_k,
-                ground_c,
-                eq_minv,
-                exc_w,
-                iso_Te,
-                iso_Tb,
-                iso_k,
-                iso_c,
-                pins,
-                bases,
-                L0,
-                Jlin,
-                exact,
-                hyd,
-                energy_on,
-                k4,
-                dl,
-                J,
-                R,
-                dR,
-                Qb,
-                scratch,
-            )
-            for k in range(ns):
-                x[k] += h / 6.0 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k])
+                x[k] += h / 6.0 * (kk[0, k] + 2.0 * kk[1, k] + 2.0 * kk[2, k] + kk[3, k])
     return n
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_FM)
 def deriv_hydraulic(
     x,
     cmd,
@@ -687,7 +594,7 @@ def deriv_hydraulic(
     return dx
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_FM)
 def _deriv_linear(
     x,
     cmd,
@@ -764,7 +671,7 @@ def _deriv_linear(
     )
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_FM)
 def simulate_linear(
     x,
     cmd,

@@ -76,9 +76,9 @@ class Fixture:
 
 
 def default_fixture() -> Fixture:
-    """A 24 × 24 × 0.5 in steel adapter plate (37 kg) with four 0.25 kg tri-axial sensors,
-    sensor tops 1.5 in above the platen surface."""
-    t = 0.5 * INCH
+    """A 24 × 24 × 0.75 in steel adapter plate (56 kg) with four 0.25 kg tri-axial sensors,
+    sensor tops 1.5 in above the platen surface (the default of the lab config)."""
+    t = 0.75 * INCH
     m_plate = 7850.0 * (24 * INCH) ** 2 * t
     plate = RigidBody(m_plate, box_inertia(m_plate, 24 * INCH, 24 * INCH, t), [0, 0, t / 2])
     sensors = RigidBody(1.0, np.eye(3) * 1e-3, [0, 0, t + 0.5 * INCH])

@@ -16,17 +16,21 @@ block in one compiled call.
 
 Calibration (defaults of :class:`rths.io.config_lab.LabConfig`)
 ----------------------------------------------------------------
-A 90 kg platen, 1 in² actuators with 7.4 in³ of oil per side (β = 0.7 GPa), a 1 gpm valve
-(spool 24 Hz, ζ = 1) and a proportional inner loop ``k_p = 130 /m`` (loop crossover ≈ 3.5 Hz).
-With the payload (equipment on a 37 kg adapter plate) this gives 20–25 dB of drop over
-1–30 Hz and 25–30 ms of equivalent delay on every actuator, as measured on the real table
-[4.5]; Y1 (one actuator on its axis) has the softest oil column and its resonance falls
-from ≈ 34 Hz to ≈ 29 Hz with the payload [4.7].
+A 90 kg platen, 1 in² actuators with 7.4 in³ of oil per side (β = 0.7 GPa, leakage
+1e-11 m³/s/Pa), a 1 gpm valve (spool 24 Hz, ζ = 1) and a proportional inner loop
+``k_p = 130 /m`` (loop crossover ≈ 3.3 Hz); Y1 also uses the controller's ΔP stabilisation
+(``k_Δp = 5e-8 /Pa``). With the payload (equipment on a 56 kg adapter plate) this gives
+20–25 dB of drop over 1–30 Hz and 25–30 ms of equivalent delay on every actuator, as
+measured on the real table [4.5]. Y1 (one actuator on its axis) has the softest oil column:
+its natural frequency √(K/M) falls from ≈ 37 Hz to ≈ 29 Hz with the payload, X and Z stay
+above 40 Hz [4.7]. The adapter plate is what mass-loads the oil columns: the equipment on its
+isolators (modes 1–14 Hz) is isolated from the table at those frequencies.
 """
 
 from __future__ import annotations
 
 import numpy as np
+import scipy.linalg
 
 from rths.errors import BackendError, ConfigError, ModelError
 from rths.io.config_lab import LabConfig, lab_config_from_dict
@@ -365,6 +369,46 @@ class VirtualLab(Backend):
         return StateSpace(
             A, B, C, np.zeros((na, na)), None, [f"{m}_cmd" for m in names], list(names)
         )
+
+    def oil_column_modes(self) -> dict[str, float]:
+        """Undamped oil-column natural frequencies (Hz) of the platen on its actuators.
+
+        Each actuator is a spring of its mid-stroke hydraulic stiffness ``2 β A² / V_0`` along
+        its line (valve closed); the platen (with the fixture) and, when aboard, the equipment
+        on its isolators are the masses. Returns, for each platen DOF name ``tx … rz``, the
+        frequency of the mode with the largest share of that DOF in its platen motion —
+        ``√(K/M)`` of the source's explanation [4.7].
+        """
+        rig = self.rig
+        if rig.mode != "hydraulic":
+            raise ModelError("oil_column_modes() needs the hydraulic actuator model")
+        J = linear_map(self.geometry)
+        kh = np.array([a.hydraulic_stiffness for a in rig.actuators])
+        Kb = J.T @ (kh[:, None] * J)
+        Mb = rig.base_mass
+        if rig.payload is None:
+            M, Kt = Mb, Kb
+        else:
+            Te, Tb = rig.iso_Te, rig.iso_Tb
+            L = np.hstack([-Tb, Te])
+            M = np.zeros((12, 12))
+            M[:6, :6] = Mb
+            M[6:, 6:] = rig.eq_mass
+            Kt = L.T @ (rig.iso_k[:, None] * L)
+            Kt[:6, :6] += Kb
+        lam, V = scipy.linalg.eigh(Kt, M)
+        fn = np.sqrt(np.maximum(lam, 0.0)) / (2 * np.pi)
+        # modes whose kinetic energy is mostly in the platen (not the isolated equipment)
+        ke_platen = np.einsum("im,ij,jm->m", V[:6], Mb, V[:6])
+        ke_total = np.einsum("im,ij,jm->m", V, M, V)
+        platen_modes = ke_platen > 0.5 * ke_total
+        share = np.abs(V[:6]) * np.sqrt(np.diag(Mb))[:, None]
+        share = share / np.maximum(np.linalg.norm(share, axis=0), 1e-300)
+        share[:, ~platen_modes] = -1.0
+        out = {}
+        for k, name in enumerate(("tx", "ty", "tz", "rx", "ry", "rz")):
+            out[name] = float(fn[np.argmax(share[k])])
+        return out
 
     def energy_report(self) -> dict[str, float]:
         """Energy accumulators since the last reset and the stored energies now (J)."""

@@ -289,8 +289,8 @@ def lengths_to_pose(
 
 def shorewestern_geometry(
     *,
-    horizontal_length: float = 40 * INCH,
-    vertical_length: float = 30 * INCH,
+    horizontal_length: float = 60 * INCH,
+    vertical_length: float = 60 * INCH,
     stroke_horizontal: float = 3.0 * INCH,
     stroke_vertical: float = 2.5 * INCH,
     pins: dict[str, Sequence[float]] | None = None,
@@ -306,7 +306,8 @@ def shorewestern_geometry(
     Parameters
     ----------
     horizontal_length, vertical_length : float
-        Pin-to-base lengths at the home pose (m); defaults 40 in and 30 in.
+        Pin-to-base lengths at the home pose (m); default 60 in each (long enough that the
+        small-angle map stays within 1 % for single-axis poses up to 1 in or 1°).
     stroke_horizontal, stroke_vertical : float
         Stroke limits (m); defaults ±3 in and ±2.5 in [4.4].
     pins : dict, optional
