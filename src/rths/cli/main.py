@@ -35,9 +35,9 @@ def _root(
 
 def _register() -> None:
     # One line per command module; each module defines ``register(app)``.
-    from rths.cli import analyze, darby, demo, fit, identify
+    from rths.cli import analyze, darby, demo, fit, identify, inspect
 
-    for module in (darby, analyze, demo, identify, fit):
+    for module in (darby, analyze, demo, identify, fit, inspect):
         module.register(app)
     # -- further command modules register below this line --
 
