@@ -159,6 +159,10 @@ class ShmRing:
         shm = shared_memory.SharedMemory(name=name, create=True, size=layout.nbytes)
         ring = cls(shm, layout)
         ring.header[:] = 0
+        # Touch every page now, so the loop's first pushes take no page faults.
+        ring.slot_meta.fill(0)
+        ring.data.fill(0.0)
+        ring.events.fill(0)
         ring.header[H_MAGIC] = _MAGIC
         ring.header[H_N_CHANNELS] = layout.n_channels
         ring.header[H_BLOCK_LEN] = layout.block_len
