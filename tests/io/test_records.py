@@ -356,6 +356,24 @@ def test_dropped_events_and_trailing_blocks_are_accounted_at_close(tmp_path):
     }
 
 
+@linux_only
+def test_full_event_slots_raise_under_the_raise_policy(tmp_path):
+    rec = RunRecorder(tmp_path / "ev.h5", CHANNELS, FS, event_slots=1).start()
+    try:
+        _stop_writer(rec)
+        rec.event(0.0, "abort", "first")
+        with pytest.raises(RecordingOverrun, match=r"event dropped \(1 so far\)"):
+            rec.event(0.1, "info", "second")
+    finally:
+        os.kill(rec.writer_pid, signal.SIGCONT)
+    rec.close()
+    r = read_run(tmp_path / "ev.h5")
+    assert [(e["kind"], e["message"]) for e in r.events] == [
+        ("abort", "first"),
+        ("events_lost", "1 events lost: event slots full"),
+    ]
+
+
 def test_recorder_dropped_without_close_closes_the_file(tmp_path):
     path = tmp_path / "abandoned.h5"
     rec = RunRecorder(path, CHANNELS, FS, block_len=4).start()
