@@ -11,6 +11,7 @@ from rths.cli.main import app
 
 def _config(tmp_path, example_paths, lab: str) -> str:
     text = example_paths["6dof"].read_text(encoding="utf-8")
+    text = text.split("\n[lab]")[0]  # the example's own [lab] table is last; replace it
     path = tmp_path / "test.toml"
     path.write_text(text + "\n" + lab, encoding="utf-8")
     return str(path)

@@ -24,6 +24,8 @@ __all__ = [
     "EquipmentConfig",
     "ExciterConfig",
     "IsolatorConfig",
+    "RunConfig",
+    "SafetyConfig",
     "SupportConfig",
     "TestConfig",
     "TestSettings",
@@ -182,6 +184,47 @@ class AnalysisConfig(_Strict):
     delays_ms: list[Annotated[float, Field(ge=0)]] = [0.0, 5.0, 10.0, 20.0]
 
 
+class SafetyConfig(_Strict):
+    """Limits and detectors that live inside the loop (every abort ramps to neutral)."""
+
+    stroke_fraction: float = Field(
+        default=1.0, gt=0, le=1.0, description="Command limit as a fraction of each stroke."
+    )
+    velocity: Annotated[float, Field(gt=0)] = Field(
+        default=0.5, description="Command velocity limit per actuator (m/s)."
+    )
+    force: Annotated[float, Field(gt=0)] = Field(
+        default=2000.0, description="Interface force limit per sensor direction (N)."
+    )
+    stuck_s: float = Field(
+        default=0.25, gt=0, description="A force channel unchanged this long is stuck (s)."
+    )
+    detector_factor: float = Field(
+        default=6.0, gt=1, description="Envelope limit as a multiple of the predicted RMS."
+    )
+    detector_tau_s: float = Field(default=0.02, gt=0, description="Envelope time constant (s).")
+    detector_floor: Length = Field(
+        default=5e-4, gt=0, description="Smallest envelope limit (m), for quiet channels."
+    )
+    watchdog_missed: int = Field(
+        default=10, ge=1, description="Consecutive missed deadlines that abort a paced run."
+    )
+
+
+class RunConfig(_Strict):
+    """How the RTHS test runs."""
+
+    duration_s: float = Field(default=300.0, gt=0, description="Excitation time (s).")
+    ramp_up_s: float = Field(default=2.0, gt=0)
+    ramp_down_s: float = Field(default=1.0, gt=0)
+    block_len: int = Field(default=1024, ge=16, le=65536)
+    seed: int = 1
+    settle_s: float = Field(
+        default=10.0, ge=0, description="Start of the analysed window after the ramp-up (s)."
+    )
+    safety: SafetyConfig = SafetyConfig()
+
+
 class TestConfig(_Strict):
     """A whole test configuration file."""
 
@@ -191,6 +234,7 @@ class TestConfig(_Strict):
     equipment: EquipmentConfig
     support: SupportConfig
     analysis: AnalysisConfig = AnalysisConfig()
+    run: RunConfig = RunConfig()
     lab: dict[str, Any] | None = Field(
         default=None, description="Lab/backend section, validated by the lab layer."
     )

@@ -186,6 +186,24 @@ class Backend(abc.ABC):
         last = getattr(self, "_last", None)
         return np.zeros(len(self.outputs)) if last is None else last.copy()
 
+    # -- closed-loop exchange (what a real-time loop uses) ---------------------------------
+    def read_sample(self) -> np.ndarray:
+        """Wait for the next sample tick and return the outputs sampled at it ``(n_out,)``.
+
+        Together with :meth:`write_sample` this is the closed-loop protocol: per tick, read
+        the sensors, compute, write the commands. Hardware backends implement both; the
+        default raises :class:`BackendError`.
+        """
+        raise BackendError("this backend has no closed-loop exchange", where=self.name)
+
+    def write_sample(self, inputs: np.ndarray) -> None:
+        """Write the commands computed from the last :meth:`read_sample` ``(n_in,)``.
+
+        Commands take effect after the backend's I/O delay; a drive channel (e.g. the
+        exciter) written here takes effect from the next tick.
+        """
+        raise BackendError("this backend has no closed-loop exchange", where=self.name)
+
 
 def _index(channels: tuple[Channel, ...], name: str, kind: str) -> int:
     for i, c in enumerate(channels):

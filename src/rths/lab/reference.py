@@ -81,9 +81,16 @@ def _exciter_force(u: np.ndarray, fs: float, mass: float) -> np.ndarray:
     return -mass * (v[2:] - 2 * v[1:-1] + v[:-2]) * fs**2
 
 
-def _passive(rig: Rig, system, fs, duration, rng, substeps, rms, cutoff, nperseg, which):
+def _passive(
+    rig: Rig, system, fs, duration, rng, substeps, rms, cutoff, nperseg, which, drive=None
+):
     n = round(duration * fs)
-    u = _stage_drive(system, n, fs, rng, rms, cutoff)
+    if drive is None:
+        u = _stage_drive(system, n, fs, rng, rms, cutoff)
+    else:
+        u = np.ascontiguousarray(drive, dtype=float).reshape(-1)
+        if not np.all(np.isfinite(u)):
+            raise DataError("the stage drive has non-finite samples", where="drive")
     f = _exciter_force(u, fs, system.exciter.mass)
     out = rig.run(np.zeros((n, 0)), f, 1.0 / fs, substeps)
     forces = out.ground if which == "ground" else out.force
@@ -103,6 +110,7 @@ def full_system_test(
     rms: float | None = None,
     cutoff_hz: float | None = None,
     nperseg: int | None = None,
+    drive: np.ndarray | None = None,
 ) -> ReferenceRecord:
     """Simulate the full system (equipment on support on ground) with the exciter running.
 
@@ -122,12 +130,19 @@ def full_system_test(
         Stage drive RMS (m) and Butterworth cutoff (Hz); the system's exciter by default.
     nperseg : int, optional
         Welch segment length; default a quarter of the record rounded down to a power of 2.
+    drive : ndarray, optional
+        The stage displacement to use (m), e.g. the very drive of an RTHS run; overrides
+        ``duration``, ``rng``, ``rms`` and ``cutoff_hz``.
     """
     rng = rng if rng is not None else np.random.default_rng(0)
+    if drive is not None:
+        duration = len(drive) / fs
     n = round(duration * fs)
     nperseg = nperseg or 2 ** int(np.floor(np.log2(max(n // 4, 64))))
     rig = Rig.full_system(system)
-    return _passive(rig, system, fs, duration, rng, substeps, rms, cutoff_hz, nperseg, "ground")
+    return _passive(
+        rig, system, fs, duration, rng, substeps, rms, cutoff_hz, nperseg, "ground", drive
+    )
 
 
 def blocked_test(

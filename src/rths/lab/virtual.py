@@ -251,6 +251,7 @@ class VirtualLab(Backend):
         self._stage_hist = np.zeros(2)
         self._last = None
         self._pending = None
+        self._exchange = None
         self.time = 0.0
 
     def open(self) -> VirtualLab:
@@ -274,6 +275,7 @@ class VirtualLab(Backend):
         noiseless LVDTs, sensor forces, platen pose and the commands as applied.
         """
         self._require_open()
+        self._end_exchange()
         a = self.validate_inputs(inputs)
         if a.ndim == 1:
             a = a[None, :]
@@ -325,12 +327,92 @@ class VirtualLab(Backend):
         self._last = outputs[-1].copy()
         return BlockResult(outputs, flags, events, truth)
 
+    # -- closed-loop exchange ---------------------------------------------------------------
+    def _begin_exchange(self):
+        from rths.lab.compiled import lab_arrays
+
+        if self._exchange is None:
+            arr = lab_arrays(self)
+            na, nf, ng = arr.n_act, arr.n_force, arr.n_ground
+            work = {
+                "applied": np.zeros((1, na)),
+                "fexc": np.zeros(1),
+                "lvdt1": np.zeros((1, na)),
+                "force1": np.zeros((1, nf)),
+                "ground1": np.zeros((1, ng)),
+                "pose1": np.zeros((1, 6)),
+                "flags1": np.zeros(1, np.int64),
+                "lvdt": np.zeros(na),
+                "force": np.zeros(nf),
+                "stage": 0.0,
+                "n": 0,
+            }
+            self._exchange = (arr, work)
+        return self._exchange
+
+    def _end_exchange(self) -> None:
+        if self._exchange is not None:
+            from rths.lab.compiled import restore_lab
+
+            restore_lab(self, self._exchange[0], 0)
+            self._exchange = None
+
+    def read_sample(self) -> np.ndarray:
+        """Outputs at this tick (LVDTs, then forces); the interval then advances with the
+        command queued ``io_delay`` ticks ago (compiled, see :mod:`rths.lab.compiled`)."""
+        from rths.lab.compiled import lab_exchange
+
+        self._require_open()
+        arr, w = self._begin_exchange()
+        nl = self.rng.standard_normal(arr.n_act) * arr.noise[0]
+        nf = self.rng.standard_normal(arr.n_force) * arr.noise[1]
+        ok = lab_exchange(
+            arr.hydraulic, arr.x, arr.dt, arr.nsub, arr.hyd, arr.lin, arr.conv,
+            arr.stage_mass, arr.pipe, arr.head, arr.stage_hist, w["stage"], nl, nf,
+            w["applied"], w["fexc"], w["lvdt1"], w["force1"], w["ground1"], w["pose1"],
+            w["flags1"], arr.events, w["lvdt"], w["force"],
+        )  # fmt: skip
+        self.time += arr.dt
+        w["n"] += 1
+        out = np.concatenate([w["lvdt"], w["force"]]) if self.has_payload else w["lvdt"].copy()
+        if not ok:
+            out[:] = np.nan
+        self._last = out
+        return out.copy()
+
+    def write_sample(self, inputs: np.ndarray) -> None:
+        """Queue the commands (clamped to the stroke, D/A-quantised); an exciter drive value
+        is the stage displacement of the next tick."""
+        from rths.lab.compiled import lab_command
+
+        self._require_open()
+        a = self.validate_inputs(inputs)
+        arr, w = self._begin_exchange()
+        na = arr.n_act
+        lab_command(np.ascontiguousarray(a[:na]), arr.stroke, arr.conv, arr.pipe, arr.head)
+        if self.has_payload:
+            w["stage"] = float(a[na])
+
+    @property
+    def exchange_truth(self) -> dict:
+        """Noiseless values of the last :meth:`read_sample` (platen pose, forces, LVDTs)."""
+        if self._exchange is None:
+            return {}
+        _, w = self._exchange
+        return {
+            "pose": w["pose1"][0].copy(),
+            "force": w["force1"][0].copy(),
+            "lvdt": w["lvdt1"][0].copy(),
+        }
+
     # -- analysis helpers -----------------------------------------------------------------
-    def linearize(self) -> StateSpace:
+    def linearize(self, forces: bool = False) -> StateSpace:
         """Small-signal model at rest: commands (m) → LVDTs (m), continuous time.
 
         Central differences of the compiled state derivative (energy states dropped); the
-        I/O delay and the sample-and-hold are not included.
+        I/O delay and the sample-and-hold are not included. With ``forces=True`` (payload
+        aboard) the sensor forces ``S1x … S4z`` (N, what the isolators exert on the sensors)
+        follow the LVDTs as outputs.
         """
         rig = self.rig
         if rig.mode != "hydraulic":
@@ -358,6 +440,18 @@ class VirtualLab(Backend):
             B[:, j] = (rig.derivative(x0, up)[:n] - rig.derivative(x0, um)[:n]) / (2 * h)
         C = np.zeros((na, n))
         C[:, :6] = linear_map(self.geometry) * rig.free[None, :]
+        out_names = list(self.geometry.names)
+        if forces:
+            if rig.payload is None:
+                raise ModelError("sensor forces need the payload aboard")
+            k, c = rig.iso_k[:, None], rig.iso_c[:, None]
+            CF = np.zeros((k.shape[0], n))
+            CF[:, 0:6] = -k * rig.iso_Tb
+            CF[:, 6:12] = -c * rig.iso_Tb
+            CF[:, 12:18] = k * rig.iso_Te
+            CF[:, 18:24] = c * rig.iso_Te
+            C = np.vstack([C, CF])
+            out_names += list(rig.payload.isolators.direction_names("S"))
         keep = np.ones(n, bool)
         if rig.payload is None:
             keep[12:24] = False
@@ -367,7 +461,7 @@ class VirtualLab(Backend):
         A, B, C = A[np.ix_(keep, keep)], B[keep], C[:, keep]
         names = self.geometry.names
         return StateSpace(
-            A, B, C, np.zeros((na, na)), None, [f"{m}_cmd" for m in names], list(names)
+            A, B, C, np.zeros((C.shape[0], na)), None, [f"{m}_cmd" for m in names], out_names
         )
 
     def oil_column_modes(self) -> dict[str, float]:

@@ -46,13 +46,14 @@ __all__ = [
     "equipment_state_space",
     "interface_coordinates",
     "physical_frfs",
+    "pose_shift",
     "substructure_frfs",
     "support_frfs",
     "support_state_space",
 ]
 
 
-def _pose_shift(ref: np.ndarray, cg: np.ndarray) -> np.ndarray:
+def pose_shift(ref: np.ndarray, cg: np.ndarray) -> np.ndarray:
     """Γ (6×6): pose of ``ref`` from the pose of ``cg`` of the same rigid body."""
     G = np.eye(6)
     r = ref - cg
@@ -155,7 +156,7 @@ def support_frfs(
     if S is None:
         Ts = rigid_transform(system.interface_points, system.support.cg)  # (3n, 6)
     else:
-        Ts = S.T @ _pose_shift(system.interface_reference, system.support.cg)  # (r, 6)
+        Ts = S.T @ pose_shift(system.interface_reference, system.support.cg)  # (r, 6)
     Y = np.linalg.inv(sup_sys.dynamic_stiffness(freq)) @ Ts.T  # Dₛ⁻¹ Tₛᵀ
     return Ts @ Y, (Zg[:, :, None] * Tg) @ Y
 
@@ -228,7 +229,7 @@ def support_state_space(
         in_units = ["N"] * len(names)
     else:
         # interface displacement = Sᵀ Γ q_cg; the wrench at the reference acts as Γᵀ S F
-        Tin = S.T @ _pose_shift(system.interface_reference, system.support.cg)
+        Tin = S.T @ pose_shift(system.interface_reference, system.support.cg)
         in_units = [WRENCH_UNITS[POSE_NAMES.index(n)] for n in names]
     out_disp = Tin  # (r, 6): interface displacements from CG pose
     Minv = np.linalg.inv(sup_sys.M)

@@ -1,0 +1,102 @@
+"""The pre-run gate: refuse to start a loop the stability analysis says is unstable.
+
+The verdict is the spectral radius of the complete sampled loop
+(:func:`rths.analysis.stability.sampled_loop_poles`): the table's small-signal model with
+its payload (commands → LVDTs and sensor forces, control–structure interaction included),
+the numerical substructure discretised at the loop rate, the compensator, the feedback gain
+and the I/O delay, in the same order of operations as the loop kernel. The model comes
+from the backend's ``linearize(forces=True)`` (the virtual lab); a backend without one can
+only be gated by a fitted plant model given explicitly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from rths.analysis.stability import sampled_loop_poles
+from rths.errors import ModelError
+from rths.models.lti import StateSpace
+from rths.rtloop.setup import LoopSetup
+
+__all__ = ["GateResult", "drop_inert_states", "loop_plant", "stability_gate"]
+
+
+@dataclass(frozen=True)
+class GateResult:
+    """Verdict of the pre-run gate: ``stable``, spectral radius, critical pole frequency."""
+
+    stable: bool
+    spectral_radius: float
+    critical_hz: float
+    method: str
+
+    def summary(self) -> dict:
+        return {
+            "stable": self.stable,
+            "spectral_radius": self.spectral_radius,
+            "critical_pole_hz": self.critical_hz,
+            "method": self.method,
+        }
+
+    def reason(self) -> str:
+        return (
+            f"the sampled RTHS loop is unstable: spectral radius {self.spectral_radius:.4f} "
+            f"≥ 1 (pole at {self.critical_hz:.2f} Hz)"
+        )
+
+
+def drop_inert_states(model: StateSpace, tol: float = 0.0) -> StateSpace:
+    """Remove states that influence nothing (zero column in ``A`` off the diagonal and in
+    ``C``), such as an integrator whose gain is zero; they cannot affect stability."""
+    keep = np.ones(model.n_states, bool)
+    changed = True
+    A, C = model.A, model.C
+    while changed:
+        changed = False
+        for j in np.flatnonzero(keep):
+            col = A[keep, j].copy()
+            col[np.flatnonzero(keep) == j] = 0.0
+            if np.all(np.abs(col) <= tol) and np.all(np.abs(C[:, j]) <= tol):
+                keep[j] = False
+                changed = True
+    idx = np.flatnonzero(keep)
+    return StateSpace(
+        A[np.ix_(idx, idx)], model.B[idx], C[:, idx], model.D, model.dt, model.inputs,
+        model.outputs,
+    )  # fmt: skip
+
+
+def loop_plant(setup: LoopSetup, table: StateSpace) -> StateSpace:
+    """Plant for the sampled-loop analysis: commands → [wrench in loop coordinates, LVDTs].
+
+    ``table`` maps the actuator commands to the LVDTs followed by the sensor forces
+    (``VirtualLab.linearize(forces=True)``).
+    """
+    na, nf = setup.n_act, len(setup.force_names)
+    if table.n_outputs != na + nf or table.n_inputs != na:
+        raise ModelError(
+            f"table model has {table.n_inputs} inputs / {table.n_outputs} outputs; expected "
+            f"{na} / {na + nf} (LVDTs then forces)"
+        )
+    C = np.vstack([setup.Tw @ table.C[na:], table.C[:na]])
+    D = np.vstack([setup.Tw @ table.D[na:], table.D[:na]])
+    return drop_inert_states(StateSpace(table.A, table.B, C, D))
+
+
+def stability_gate(setup: LoopSetup, plant: StateSpace, io_delay: int) -> GateResult:
+    """Spectral radius of the sampled loop of ``setup`` with ``plant`` (commands → [wrench
+    in loop coordinates, LVDTs], e.g. from :func:`loop_plant`)."""
+    numerical = setup.numerical.model.select(outputs=list(range(setup.r)))
+    res = sampled_loop_poles(
+        plant,
+        numerical,
+        setup.fs,
+        kinematics=setup.J @ setup.Gq,
+        feedforward=setup.compensator_ss,
+        feedback_gain=np.diag(setup.feedback_gain),
+        io_delay_samples=io_delay,
+    )
+    s = res.summary()
+    return GateResult(res.stable, res.spectral_radius, s["critical_pole_hz"], "sampled-loop poles")

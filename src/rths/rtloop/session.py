@@ -1,0 +1,241 @@
+"""One RTHS test from a config: build the loop, gate it, run it, record everything.
+
+:class:`RTHSSession` ties the layers together: the notional system of the config (its
+support is the numerical substructure), the configured backend (the virtual lab by
+default), an optional compensator, the loop arrays, the pre-run stability gate and the
+crash-safe recorder. The run file holds the config text, the loop matrices, the
+numerical model, the compensator and the stage drive's seed — enough to rebuild the test —
+and every loop signal at the loop rate.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from rths.errors import ConfigError, StabilityError
+from rths.io.config import TestConfig, load_config
+from rths.io.records import Channel, RunRecorder
+from rths.lab.virtual import virtual_lab_from_config
+from rths.models.notional import NotionalSystem, notional_from_config
+from rths.rtloop.clocks import RunOutcome, run_offline, run_paced
+from rths.rtloop.gate import GateResult, loop_plant, stability_gate
+from rths.rtloop.setup import LoopSetup, build_loop_setup, record_channels
+from rths.signals.excitation import band_limited_noise
+from rths.transfer.kinematics import linear_map
+
+__all__ = ["RTHSSession", "RunResult", "ramp_envelope"]
+
+
+def ramp_envelope(n_total: int, n_up: int) -> np.ndarray:
+    """The loop's cosine ramp-up as a sample envelope (1 after ``n_up`` samples)."""
+    k = np.arange(n_total)
+    env = np.ones(n_total)
+    env[:n_up] = 0.5 * (1 - np.cos(np.pi * k[:n_up] / n_up))
+    return env
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """A finished run: how it ended, where the record is, the gate verdict, the drive."""
+
+    outcome: RunOutcome
+    record: Path
+    gate: GateResult | None
+    forced: bool
+    drive: np.ndarray
+    n_up: int
+    n_end: int
+
+    def summary(self) -> dict:
+        return {
+            **self.outcome.summary(),
+            "record": str(self.record),
+            "gate": None if self.gate is None else self.gate.summary(),
+            "gate_overridden": self.forced and self.gate is not None and not self.gate.stable,
+        }
+
+
+class RTHSSession:
+    """Build and run RTHS tests of one config.
+
+    Parameters
+    ----------
+    config : TestConfig or path
+    compensator : rths.transfer.compensation.Compensator, optional
+    backend : rths.lab.backend.Backend, optional
+        Defaults to the virtual lab of the config's ``[lab]`` section, payload aboard.
+    """
+
+    def __init__(self, config: TestConfig | str | Path, compensator=None, backend=None):
+        self.config = config if isinstance(config, TestConfig) else load_config(config)
+        self.system: NotionalSystem = notional_from_config(self.config)
+        lab_cfg = self.config.lab or {}
+        if (lab_cfg.get("backend") or "virtual") != "virtual" and backend is None:
+            raise ConfigError(
+                f"backend {lab_cfg.get('backend')!r} needs a hardware driver; pass a backend",
+                where="lab.backend",
+            )
+        self.backend = backend or virtual_lab_from_config(lab_cfg, self.system, payload=True)
+        self.compensator = compensator
+        geometry = getattr(self.backend, "geometry", None)
+        if geometry is None:
+            raise ConfigError("the backend does not describe its table geometry", where="lab")
+        payload = self.backend.rig.payload
+        platen_height = float(payload.isolators.points[:, 2].mean())
+        self.setup: LoopSetup = build_loop_setup(
+            self.system,
+            self.backend,
+            kinematics=linear_map(geometry),
+            platen_height=platen_height,
+            compensator=compensator,
+            safety=self.config.run.safety,
+        )
+
+    # -- analysis before anything moves ------------------------------------------------------
+    def gate(self) -> GateResult:
+        """The pre-run stability verdict (sampled-loop poles on the table's linear model)."""
+        return stability_gate(self.setup, self.plant_model(), self.backend.io_delay)
+
+    def plant_model(self):
+        """Small-signal model of the physical side: commands → [wrench (loop coordinates),
+        LVDTs]. Hydraulic lab: its linearisation with the payload (interaction included);
+        linear-actuator lab: its actuator models as motion sources under the equipment."""
+        rig = getattr(self.backend, "rig", None)
+        if rig is None or not hasattr(self.backend, "linearize"):
+            raise StabilityError("the backend has no linear model to gate the loop with")
+        if rig.mode == "hydraulic":
+            return loop_plant(self.setup, self.backend.linearize(forces=True))
+        from rths.models.lti import StateSpace, series
+        from rths.models.substructures import equipment_state_space
+
+        Aa, Ba, Ca, Jinv = rig.lin
+        na, r = self.setup.n_act, self.setup.r
+        # actuators with displacement and velocity outputs (strictly proper: v = C A x)
+        act = StateSpace(Aa, Ba, np.vstack([Ca, Ca @ Aa]), np.zeros((2 * na, na)))
+        to_interface = np.linalg.pinv(self.setup.Gq) @ Jinv  # lengths → interface pose
+        motion = StateSpace(
+            np.zeros((0, 0)), np.zeros((0, 2 * na)), np.zeros((2 * r, 0)),
+            np.kron(np.eye(2), to_interface),
+        )  # fmt: skip
+        coords = "lateral" if self.system.coupling == "lateral" else "6dof"
+        eq = equipment_state_space(self.system, coords).select(inputs=list(range(2 * r)))
+        forces = series(series(act, motion), eq)  # states: [act, equipment]
+        n_eq = eq.n_states
+        C = np.vstack([forces.C, np.hstack([Ca, np.zeros((na, n_eq))])])
+        return StateSpace(forces.A, forces.B, C, np.zeros((r + na, na)))
+
+    # -- the run -----------------------------------------------------------------------------
+    def drive(self, n_total: int, n_up: int) -> np.ndarray:
+        """The stage displacement for the whole run (seeded by ``[run].seed``)."""
+        ex = self.system.exciter
+        rng = np.random.default_rng(self.config.run.seed)
+        u = band_limited_noise(n_total, self.backend.fs, ex.cutoff_hz, ex.rms, rng, 1, ex.order)
+        return u[:, 0]
+
+    def run(
+        self,
+        record: str | Path,
+        *,
+        duration_s: float | None = None,
+        paced: bool = False,
+        force: bool = False,
+        overwrite: bool = False,
+        progress: Callable[[int, int], None] | None = None,
+        fault: Callable[[int, np.ndarray], np.ndarray] | None = None,
+        backend_wrapper: Callable | None = None,
+    ) -> RunResult:
+        """Gate, then run the test and record it to ``record`` (an HDF5 file).
+
+        Raises :class:`StabilityError` (nothing moves, nothing is written) when the gate
+        says the loop is unstable and ``force`` is False.
+        """
+        settings = self.config.run
+        if duration_s is not None:
+            settings = settings.model_copy(update={"duration_s": float(duration_s)})
+        gate = self.gate()
+        if not gate.stable and not force:
+            raise StabilityError(gate.reason(), hint="compensate the table, or --force to override")
+        fs = self.setup.fs
+        n_up = max(1, round(settings.ramp_up_s * fs))
+        n_end = n_up + round(settings.duration_s * fs)
+        n_total = n_end + max(1, round(settings.ramp_down_s * fs)) + 1
+        drive = self.drive(n_total, n_up)
+        pos = [0]
+
+        def next_drive(n):
+            out = drive[pos[0] : pos[0] + n]
+            pos[0] += n
+            if out.shape[0] < n:
+                out = np.concatenate([out, np.zeros(n - out.shape[0])])
+            return out
+
+        channels = [Channel(*c) for c in record_channels(self.setup)]
+        record = Path(record)
+        metadata = self._metadata(gate)
+        text = self.config.source and Path(self.config.source).read_text(encoding="utf-8")
+        self.backend.open()
+        with RunRecorder(
+            record,
+            channels,
+            fs,
+            metadata=metadata,
+            config_text=text or None,
+            block_len=settings.block_len,
+            overwrite=overwrite,
+        ) as rec:
+            rec.event(0.0, "start", "paced" if paced else "offline")
+            if not gate.stable:
+                rec.event(0.0, "gate_overridden", gate.reason())
+            backend = backend_wrapper(self.backend) if backend_wrapper else self.backend
+            if paced:
+                outcome = run_paced(
+                    self.setup, backend, next_drive, settings, rec, progress,
+                    watchdog_missed=settings.safety.watchdog_missed, fault=fault,
+                )  # fmt: skip
+            else:
+                if fault is not None or backend_wrapper is not None:
+                    raise ConfigError("fault injection needs the paced clock", where="run")
+                outcome = run_offline(self.setup, self.backend, next_drive, settings, rec, progress)
+            end = outcome.n_samples / fs
+            rec.event(end, "stop", "aborted" if outcome.aborted else "finished")
+            result = RunResult(
+                outcome, record, gate, force, drive[: outcome.n_samples], n_up, n_end
+            )
+            rec.close(summary=result.summary())
+        return result
+
+    def _metadata(self, gate: GateResult) -> dict:
+        s = self.setup
+        num = s.numerical.model
+        meta = {
+            "loop": {
+                "fs": s.fs,
+                "coordinates": list(s.coordinates),
+                "actuators": list(s.actuators),
+                "Tw": s.Tw,
+                "Gq": s.Gq,
+                "J": s.J,
+                "stroke": s.stroke,
+                "velocity": s.velocity,
+                "env_limit": s.env_limit,
+                "predicted_rms": s.predicted_rms,
+                "io_delay": int(self.backend.io_delay),
+            },
+            "numerical_substructure": {"A": num.A, "B": num.B, "C": num.C, "D": num.D,
+                                       "outputs": list(s.output_names)},
+            "compensator": {
+                "A": s.compensator_ss.A, "B": s.compensator_ss.B, "C": s.compensator_ss.C,
+                "D": s.compensator_ss.D, "feedback_gain": s.feedback_gain,
+            },
+            "gate": {k: v for k, v in gate.summary().items()},
+            "drive": {"seed": int(self.config.run.seed), "kind": "band-limited white noise"},
+        }  # fmt: skip
+        if self.compensator is not None and hasattr(self.compensator, "to_dict"):
+            import json
+
+            meta["compensator"]["json"] = json.dumps(self.compensator.to_dict())
+        return meta
