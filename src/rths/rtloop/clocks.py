@@ -287,6 +287,7 @@ def run_paced(
     dt_ns = round(1e9 / setup.fs)
     drive_buf = np.asarray(drive(block), dtype=float)
     drive_pos, overruns, missed, ext, logged, row = 0, 0, 0, 0, False, 0
+    stage_now = 0.0  # stage displacement acting in this tick (written at the previous one)
     backend_dead = False
     t_start = time.perf_counter_ns()
     k = 0
@@ -338,7 +339,8 @@ def run_paced(
                     recorder.event(k / setup.fs, "backend", exc.one_line())
         truth = getattr(backend, "exchange_truth", None)
         pose[:] = truth["pose"] if truth else 0.0
-        _fill_row(rec[row], S.F, S.xm, S.W, S.yn, S.xd, S.u, ramp, S.st[0], stage_next, pose, late)
+        _fill_row(rec[row], S.F, S.xm, S.W, S.yn, S.xd, S.u, ramp, S.st[0], stage_now, pose, late)
+        stage_now = stage_next
         row += 1
         k += 1
         logged = _log_abort(recorder, setup, S.st, logged)

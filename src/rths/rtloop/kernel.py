@@ -130,18 +130,20 @@ def loop_step(
         if k - st[4] >= n_down:
             st[0] = 3
             mode = 3
-    if mode <= 1:
-        # ---- 2. resultant wrench
+    if mode <= 2:
+        # ---- 2. resultant wrench (the model keeps integrating while aborting: its outputs
+        # stay meaningful virtual sensors, but no longer drive the table)
         r = W.shape[0]
         for a in range(r):
             acc = 0.0
             for j in range(nf):
-                acc += Tw[a, j] * F[j]
+                acc += Tw[a, j] * F[j] if np.isfinite(F[j]) else 0.0
             W[a] = acc
         # ---- 3. numerical substructure (exact ZOH, modal)
         modal_step(starts, sizes, Ad, Bd, Cn, Dn, xs, xs_next, W, yn)
         for i in range(xs.shape[0]):
             xs[i] = xs_next[i]
+    if mode <= 1:
         # ---- 4. platen pose and actuator displacements
         for a in range(6):
             acc = 0.0
@@ -186,10 +188,11 @@ def loop_step(
             env[i] = env_alpha * env[i] + (1.0 - env_alpha) * xd[i] * xd[i]
             if k >= det_start and env[i] > env_limit[i] * env_limit[i]:
                 _abort(st, 8, i, k)
-        if st[0] == 2:
-            # this sample's command is not trusted: ramp down from the last one sent
-            for i in range(na):
-                u_hold[i] = u_prev[i]
+    if st[0] == 2 and st[4] == k:
+        # the abort started at this sample: its command is not trusted; ramp down from the
+        # last one sent
+        for i in range(na):
+            u_hold[i] = u_prev[i]
     mode = st[0]
     if mode == 2:
         ramp = _cos_down(k - st[4], n_down)

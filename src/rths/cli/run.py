@@ -1,0 +1,107 @@
+"""``rths run``: the RTHS test itself, recorded, compared and reported."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from rths.cli._common import emit_json, ensure_out_dir, user_errors
+
+__all__ = ["ProgressBar", "load_compensator", "register"]
+
+
+def load_compensator(path: Path | None):
+    """Load a saved compensator (``rths compensate`` output), or ``None``."""
+    if path is None:
+        return None
+    from rths.transfer.compensation import Compensator
+
+    return Compensator.load(path)
+
+
+class ProgressBar:
+    """A rich progress bar on stderr, as a ``progress(done, total)`` callback."""
+
+    def __init__(self, description: str, enabled: bool = True):
+        from rich.console import Console
+        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+        self._progress = Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            TextColumn("{task.percentage:>3.0f}%"),
+            TimeRemainingColumn(),
+            console=Console(stderr=True),
+            transient=True,
+            disable=not enabled,
+        )
+        self._task = self._progress.add_task(description, total=None)
+
+    def __enter__(self):
+        self._progress.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._progress.stop()
+
+    def __call__(self, done: int, total: int) -> None:
+        self._progress.update(self._task, completed=done, total=total)
+
+
+def _short(summary: dict) -> dict:
+    keys = ("aborted", "abort_reason", "abort_channel", "abort_time_s", "resonances",
+            "rms_err_db", "record", "lateness_us", "overruns", "gate", "gate_overridden",
+            "clock", "n_samples", "wall_s", "tracking")  # fmt: skip
+    return {k: summary[k] for k in keys if k in summary}
+
+
+@user_errors
+def run_command(
+    config: Path = typer.Argument(..., help="Test configuration (TOML)."),
+    duration: float = typer.Option(None, "--duration", help="Excitation time (s); default [run]."),
+    out: Path = typer.Option(..., "--out", help="Folder for the record, figures and summary."),
+    paced: bool = typer.Option(False, "--paced", help="Run on the wall clock (as on a rig)."),
+    compensator: Path = typer.Option(None, "--compensator", help="Compensator JSON file."),
+    force: bool = typer.Option(
+        False, "--force", help="Run even if the stability gate says unstable (logged)."
+    ),
+    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+) -> None:
+    """Run the RTHS test on the configured backend (virtual lab by default), record it, and
+    compare the ground-force PSD with the full-system reference, TPHS and Darby.
+
+    The pre-run gate refuses a loop the stability analysis predicts unstable (exit 2);
+    --force runs it anyway and the in-loop detector aborts and ramps down."""
+    from rths.report.run_report import write_run_report
+    from rths.rtloop.session import RTHSSession
+
+    out = ensure_out_dir(out)
+    session = RTHSSession(config, compensator=load_compensator(compensator))
+    with ProgressBar("RTHS run", enabled=not as_json) as bar:
+        result = session.run(
+            out / "run.h5",
+            duration_s=duration,
+            paced=paced,
+            force=force,
+            overwrite=True,
+            progress=bar,
+        )
+    summary = write_run_report(session, result, out)
+    if as_json:
+        emit_json(_short(summary))
+    else:
+        o = result.outcome
+        state = f"aborted ({o.abort_reason}, {o.abort_channel})" if o.aborted else "finished"
+        typer.echo(f"run {state}; record {result.record}; report {out / 'index.html'}")
+        for r in summary.get("resonances", []):
+            typer.echo(
+                f"  {r['shape']:>22}: {r['f_ref_hz']:.3f} Hz ref, {r['f_rths_hz']:.3f} Hz RTHS, "
+                f"{r['err_db']:+.2f} dB (Darby {r['darby_err_db']:+.1f} dB)"
+            )
+        if "rms_err_db" in summary:
+            typer.echo(f"  RMS error over the band: {summary['rms_err_db']:.2f} dB")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("run")(run_command)

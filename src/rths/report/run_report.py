@@ -1,0 +1,323 @@
+"""Post-processing of an RTHS run: compare with the full-system reference, TPHS and Darby.
+
+The reference is the *full-system test* on the same simulated hardware (equipment on the
+physical support structure, :func:`rths.lab.reference.full_system_test`) driven with the
+very stage displacement the RTHS run used (its recorded ``stage`` channel, ramps included),
+so both estimates share the same random excitation and their difference is the method's
+error, not sampling noise. TPHS and Darby are the frequency-domain predictions of the same
+models, scaled by the drive's measured PSD.
+
+All PSDs are one-sided Welch estimates (Hann, 50 % overlap) of the *total lateral* ground
+force under the support isolators (the sum of the exciter-direction components), in N²/Hz,
+over the steady window: from ``settle_s`` after the ramp-up to the start of the ramp-down.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from rths.analysis.modes import plane_modes
+from rths.analysis.planning import lateral_sum
+from rths.analysis.substructuring import darby, tphs
+from rths.errors import DataError
+from rths.io.records import RunRecord, read_run
+from rths.models.substructures import coupled_ground_force, substructure_frfs
+from rths.signals.spectral import auto_psd
+
+__all__ = ["RunComparison", "compare_run", "peak_near"]
+
+
+def _db(x):
+    return 10 * np.log10(np.maximum(np.asarray(x, dtype=float), 1e-300))
+
+
+def peak_near(freq: np.ndarray, psd: np.ndarray, f0: float, rel: float = 0.05):
+    """Peak ``(f, value)`` of ``psd`` within ``f0·(1 ± rel)``, refined by a parabola in dB."""
+    sel = np.flatnonzero((freq >= f0 * (1 - rel)) & (freq <= f0 * (1 + rel)))
+    if sel.size == 0:
+        raise DataError(f"no spectral lines near {f0:.3f} Hz (resolution too coarse)")
+    i = sel[np.argmax(psd[sel])]
+    y = _db(psd)
+    if 0 < i < len(psd) - 1:
+        den = y[i - 1] - 2 * y[i] + y[i + 1]
+        d = 0.5 * (y[i - 1] - y[i + 1]) / den if den != 0 else 0.0
+        d = float(np.clip(d, -1, 1))
+        f = freq[i] + d * (freq[1] - freq[0])
+        peak = y[i] - 0.25 * (y[i - 1] - y[i + 1]) * d
+        return float(f), float(10 ** (peak / 10))
+    return float(freq[i]), float(psd[i])
+
+
+@dataclass(frozen=True, eq=False)
+class RunComparison:
+    """Ground-force spectra of a run and its references, and the errors.
+
+    Attributes
+    ----------
+    freq : (n,) Hz
+    psd_rths, psd_reference, psd_tphs, psd_darby, psd_coupled : (n,) N²/Hz
+    psd_test_coupling : (n,) N²/Hz, TPHS restricted to the directions the test couples
+        (equal to ``psd_tphs`` for the 6-DOF table, lateral only for the uniaxial one)
+    resonances : list of dict ``{"shape", "f_model_hz", "f_ref_hz", "f_rths_hz",
+        "f_err_pct", "err_db", "darby_err_db", "tphs_err_db", "f_coupling_pred_hz",
+        "err_vs_coupling_pred_db"}``; the last two compare the run with what its own
+        coupling predicts, which isolates the transfer system's error from the error of
+        coupling fewer directions
+    rms_err_db : RMS over the band of ``10 log10(psd_rths / psd_reference)``
+    band_hz : the band of ``rms_err_db``
+    window_s : (start, end) of the analysed window
+    tracking : per-actuator tracking metrics of the run
+    """
+
+    freq: np.ndarray
+    psd_rths: np.ndarray
+    psd_reference: np.ndarray
+    psd_tphs: np.ndarray
+    psd_darby: np.ndarray
+    psd_coupled: np.ndarray
+    psd_test_coupling: np.ndarray
+    resonances: list[dict]
+    rms_err_db: float
+    band_hz: tuple[float, float]
+    window_s: tuple[float, float]
+    nperseg: int
+    tracking: dict = field(default_factory=dict)
+
+    def summary(self) -> dict:
+        return {
+            "resonances": self.resonances,
+            "rms_err_db": self.rms_err_db,
+            "band_hz": list(self.band_hz),
+            "window_s": list(self.window_s),
+            "nperseg": self.nperseg,
+            "resolution_hz": float(self.freq[1] - self.freq[0]),
+            "tracking": self.tracking,
+        }
+
+
+def _lateral_total(record: RunRecord, prefix: str, n_ground: int, direction) -> np.ndarray:
+    axes = "xyz"
+    total = np.zeros(record.n_samples)
+    for i in range(n_ground):
+        for a, w in zip(axes, direction, strict=True):
+            if w != 0:
+                total += w * record.channel(f"{prefix}G{i + 1}{a}")
+    return total
+
+
+def _tracking(record: RunRecord, actuators, sl: slice, fs: float) -> dict:
+    try:
+        from rths.analysis.tracking import time_domain_metrics
+    except ImportError:  # pragma: no cover - tracking metrics arrive with the compensation
+        time_domain_metrics = None
+    out = {}
+    for a in actuators:
+        xt = record.channel(f"xd_{a}")[sl]
+        xm = record.channel(f"lvdt_{a}")[sl]
+        if np.std(xt) == 0:
+            continue
+        if time_domain_metrics is not None:
+            m = time_domain_metrics(xt, xm, fs)
+            out[a] = m if isinstance(m, dict) else m.as_dict()
+        else:
+            out[a] = {
+                "nrmse_pct": float(100 * np.std(xm - xt) / np.std(xt)),
+                "peak_err_pct": float(100 * np.max(np.abs(xm - xt)) / np.max(np.abs(xt))),
+            }
+    return out
+
+
+def compare_run(
+    session,
+    result,
+    *,
+    nperseg: int | None = None,
+    reference_substeps: int | None = None,
+) -> RunComparison:
+    """Compare a finished, non-aborted run with the full-system test and the predictions.
+
+    Parameters
+    ----------
+    session : rths.rtloop.session.RTHSSession
+    result : rths.rtloop.session.RunResult
+    nperseg : int, optional
+        Welch segment; default the largest power of two with ≥ 4 segments, at most 2¹⁶.
+    reference_substeps : int, optional
+        RK4 sub-steps of the full-system simulation (default: the lab's).
+    """
+    from rths.lab.reference import full_system_test
+
+    if result.outcome.aborted:
+        raise DataError(
+            f"the run aborted ({result.outcome.abort_reason}); there is no steady window to "
+            "compare",
+            where=str(result.record),
+        )
+    system = session.system
+    cfg = session.config
+    fs = session.setup.fs
+    record = read_run(result.record)
+    i0 = result.n_up + round(cfg.run.settle_s * fs)
+    i1 = min(result.n_end, record.n_samples)
+    if i1 - i0 < 4 * 256:
+        raise DataError(
+            f"steady window too short ({(i1 - i0) / fs:.1f} s)", hint="run longer or settle less"
+        )
+    sl = slice(i0, i1)
+    n = i1 - i0
+    if nperseg is None:
+        nperseg = int(min(2**16, 2 ** np.floor(np.log2(n / 4))))
+    d = np.asarray(system.exciter.direction)
+    ng = system.support_isolators.n
+    g_rths = _lateral_total(record, "num_", ng, d)[sl]
+    stage = record.channel("stage")
+    ref = full_system_test(
+        system, fs=fs, drive=stage, substeps=reference_substeps or session.backend.substeps
+    )
+    g_ref = ref.forces[sl] @ lateral_sum(system, ng)[0]
+    f, P = auto_psd(np.column_stack([g_rths, g_ref, stage[sl]]), fs, nperseg=nperseg)
+    p_rths, p_ref, p_drive = P[:, 0], P[:, 1], P[:, 2]
+    # predictions of the same models, scaled by the measured drive spectrum
+    fr = substructure_frfs(system, f, "points")
+    S_g = lateral_sum(system, ng)
+    p_tphs = np.abs((S_g @ tphs(fr.P, fr.N, fr.Pi, fr.O).output)[:, 0, 0]) ** 2 * p_drive
+    p_darby = np.abs((S_g @ darby(fr.O, fr.Pi))[:, 0, 0]) ** 2 * p_drive
+    p_cpl = np.abs((S_g @ coupled_ground_force(system, f))[:, 0, 0]) ** 2 * p_drive
+    # what the test's own coupling (e.g. lateral only) predicts with perfect tracking
+    coords = "lateral" if system.coupling == "lateral" else "6dof"
+    ft = substructure_frfs(system, f, coords)
+    p_test = np.abs((S_g @ tphs(ft.P, ft.N, ft.Pi, ft.O).output)[:, 0, 0]) ** 2 * p_drive
+    lo, hi = system.band_hz
+    resonances = []
+    for m in plane_modes(system, hi):
+        f_ref, v_ref = peak_near(f, p_ref, m.freq_hz)
+        f_rt, v_rt = peak_near(f, p_rths, f_ref, rel=0.08)
+        f_tc, v_tc = peak_near(f, p_test, f_rt, rel=0.03)
+        k = int(np.argmin(np.abs(f - f_ref)))
+        resonances.append(
+            {
+                "shape": m.shape,
+                "f_model_hz": m.freq_hz,
+                "f_ref_hz": f_ref,
+                "f_rths_hz": f_rt,
+                "f_err_pct": 100 * (f_rt - f_ref) / f_ref,
+                "err_db": float(_db(v_rt) - _db(v_ref)),
+                "darby_err_db": float(_db(p_darby[k]) - _db(v_ref)),
+                "tphs_err_db": float(_db(p_tphs[k]) - _db(p_ref[k])),
+                "f_coupling_pred_hz": f_tc,
+                "err_vs_coupling_pred_db": float(_db(v_rt) - _db(v_tc)),
+            }
+        )
+    band = (f >= lo) & (f <= hi)
+    rms = float(np.sqrt(np.mean((_db(p_rths[band]) - _db(p_ref[band])) ** 2)))
+    tracking = _tracking(record, session.setup.actuators, sl, fs)
+    return RunComparison(
+        f, p_rths, p_ref, p_tphs, p_darby, p_cpl, p_test, resonances, rms, (lo, hi),
+        (i0 / fs, i1 / fs), nperseg, tracking,
+    )  # fmt: skip
+
+
+def write_run_report(session, result, out: str | Path, *, extra: dict | None = None) -> dict:
+    """Figures, ``summary.json`` and ``index.html`` of a run in ``out``; returns the summary.
+
+    A finished run is compared with the full-system reference (:func:`compare_run`); an
+    aborted one gets its overview and abort details only.
+    """
+    from rths.io.jsonfile import write_json
+    from rths.report.html import write_index
+    from rths.report.run_figures import ground_force_figure, overview_figure, tracking_figure
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    record = read_run(result.record)
+    acts = session.setup.actuators
+    summary = {"name": session.config.name, **result.summary()}
+    figures = [
+        ("Run overview", overview_figure(record, acts, out / "overview.png", record.events).name)
+    ]
+    tables = []
+    if not result.outcome.aborted:
+        c = compare_run(session, result)
+        summary.update(c.summary())
+        figures.insert(
+            0,
+            (
+                "Ground-force PSD: RTHS vs full-system reference vs TPHS vs Darby",
+                ground_force_figure(c, out / "ground_force_psd.png", session.config.name).name,
+            ),
+        )
+        figures.append(
+            (
+                "Tracking (desired vs measured)",
+                tracking_figure(record, acts, c.window_s, out / "tracking.png").name,
+            )
+        )
+        tables.append(
+            (
+                "Resonances",
+                [
+                    "mode",
+                    "f ref (Hz)",
+                    "f RTHS (Hz)",
+                    "f error (%)",
+                    "RTHS error (dB)",
+                    "Darby error (dB)",
+                ],
+                [
+                    [
+                        r["shape"],
+                        r["f_ref_hz"],
+                        r["f_rths_hz"],
+                        r["f_err_pct"],
+                        r["err_db"],
+                        r["darby_err_db"],
+                    ]
+                    for r in c.resonances
+                ],
+            )
+        )
+        if c.tracking:
+            keys = sorted({k for m in c.tracking.values() for k in m})
+            tables.append(
+                (
+                    "Tracking metrics",
+                    ["actuator", *keys],
+                    [[a, *[m.get(k, "") for k in keys]] for a, m in c.tracking.items()],
+                )
+            )
+    if extra:
+        summary.update(extra)
+    write_json(summary, out / "summary.json")
+    facts = [
+        ("config", session.config.source or session.config.name),
+        ("clock", result.outcome.clock),
+        ("duration recorded (s)", record.n_samples / record.fs),
+        ("aborted", result.outcome.aborted),
+        ("abort reason", result.outcome.abort_reason or "—"),
+        (
+            "gate (sampled-loop spectral radius)",
+            result.gate.spectral_radius if result.gate else "—",
+        ),
+        ("record", str(result.record)),
+    ]
+    if "rms_err_db" in summary:
+        facts.append(("RMS error over the band (dB)", summary["rms_err_db"]))
+    if result.outcome.clock == "paced":
+        lat = result.outcome.lateness_us
+        facts += [
+            (
+                "lateness p50 / p99 / max (µs)",
+                f"{lat['p50']:.1f} / {lat['p99']:.1f} / {lat['max']:.1f}",
+            ),
+            ("overruns", result.outcome.overruns),
+        ]
+    verdict = (
+        (f"aborted: {result.outcome.abort_reason}", False)
+        if result.outcome.aborted
+        else ("finished", True)
+    )
+    write_index(out, f"RTHS run — {session.config.name}", facts, tables, figures, verdict)
+    return summary
