@@ -25,17 +25,17 @@ def test_state_space_forms_match_the_frequency_forms(system_6dof, coords):
     P, Pi = physical_frfs(system_6dof, f, coords)
     np.testing.assert_allclose(P_ss, P, rtol=1e-9, atol=1e-9 * np.abs(P).max())
     np.testing.assert_allclose(Pi_ss, Pi, rtol=1e-9, atol=1e-9 * np.abs(Pi).max())
-    sup = support_state_space(system_6dof, coords, velocity=True)
+    sup = support_state_space(system_6dof, coords, velocity=True, acceleration=True)
     Hs = sup.frequency_response(f)
     N, O = support_frfs(system_6dof, f, coords)
     np.testing.assert_allclose(Hs[:, :r], N, rtol=1e-9, atol=1e-9 * np.abs(N).max())
     np.testing.assert_allclose(Hs[:, r : r + 12], O, rtol=1e-9, atol=1e-9 * np.abs(O).max())
+    vel = 1j * w[:, None, None] * N
     np.testing.assert_allclose(
-        Hs[:, r + 12 :],
-        1j * w[:, None, None] * N,
-        rtol=1e-9,
-        atol=1e-9 * np.abs(w[:, None, None] * N).max(),
+        Hs[:, r + 12 : 2 * r + 12], vel, rtol=1e-9, atol=1e-9 * np.abs(vel).max()
     )
+    acc = -(w**2)[:, None, None] * N
+    np.testing.assert_allclose(Hs[:, 2 * r + 12 :], acc, rtol=1e-8, atol=1e-8 * np.abs(acc).max())
 
 
 def test_equipment_alone_transmits_nothing_at_dc(system_6dof):

@@ -213,14 +213,19 @@ def coupled_ground_force(system: NotionalSystem, freq: np.ndarray) -> np.ndarray
 
 
 def support_state_space(
-    system: NotionalSystem, coordinates: str | Sequence[str] = "6dof", velocity: bool = False
+    system: NotionalSystem,
+    coordinates: str | Sequence[str] = "6dof",
+    velocity: bool = False,
+    acceleration: bool = False,
 ) -> StateSpace:
     """The numerical substructure as a continuous state-space model.
 
     Inputs are the interface forces in ``coordinates`` (wrench components about the interface
     reference for pose coordinates, point forces for ``"points"``); outputs are the interface
     displacements in the same coordinates, then the ground forces ``G1x … G4z`` (N), then —
-    with ``velocity=True`` — the interface velocities. States: support CG pose and rate (12).
+    with ``velocity=True`` — the interface velocities and — with ``acceleration=True`` — the
+    interface accelerations (these have a direct feed-through of the force). States:
+    support CG pose and rate (12).
     """
     S, names, units = interface_coordinates(system, coordinates)
     sup_sys, Tg = rigid_body_on_isolators(system.support, system.support_isolators)
@@ -242,10 +247,15 @@ def support_state_space(
     outputs = tuple(Port(n, u) for n, u in zip(names, units, strict=True)) + tuple(
         Port(n, "N") for n in system.ground_names
     )
+    D = np.zeros((C.shape[0], B.shape[1]))
     if velocity:
         C = np.vstack([C, np.hstack([np.zeros_like(out_disp), out_disp])])
+        D = np.vstack([D, np.zeros((out_disp.shape[0], B.shape[1]))])
         outputs += tuple(Port(f"v_{n}", f"{u}/s") for n, u in zip(names, units, strict=True))
-    D = np.zeros((C.shape[0], B.shape[1]))
+    if acceleration:
+        C = np.vstack([C, out_disp @ A[6:]])
+        D = np.vstack([D, out_disp @ B[6:]])
+        outputs += tuple(Port(f"a_{n}", f"{u}/s^2") for n, u in zip(names, units, strict=True))
     states = tuple(f"F{n}" for n in POSE_NAMES) + tuple(f"dF{n}" for n in POSE_NAMES)
     return StateSpace(A, B, C, D, None, inputs, outputs, states)
 

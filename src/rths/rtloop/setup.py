@@ -8,7 +8,8 @@ translation for ``"lateral"``. Conventions:
 - ``W = T_w F`` is the resultant (wrench) in the loop coordinates, ``T_w = Rᵀ`` with
   ``R = T(points, reference) S`` (:func:`rths.models.structural.rigid_transform`);
 - the numerical substructure (:func:`rths.models.substructures.support_state_space`) maps
-  ``W`` to the interface pose, followed by the ground forces (virtual sensors);
+  ``W`` to the interface pose, followed by the virtual sensors: ground forces under the
+  support isolators and the support's acceleration at the interface;
 - ``q = G_q y[:r]`` is the pose of the platen origin (the sensors sit ``h`` above it);
 - ``x_d = J q`` are the actuator displacements (small-angle kinematics of the table).
 """
@@ -128,7 +129,7 @@ def build_loop_setup(
     Tw = np.ascontiguousarray(R.T)
     origin = ref - np.array([0.0, 0.0, platen_height])
     Gq = np.ascontiguousarray(pose_shift(origin, ref) @ S)  # platen pose from interface pose
-    model = support_state_space(system, coords)
+    model = support_state_space(system, coords, acceleration=True)
     numerical = ModalSubstructure.from_state_space(model, fs)
 
     if compensator is None:
@@ -182,7 +183,12 @@ def record_channels(setup: LoopSetup) -> list[tuple[str, str, str]]:
     wrench_units = {"tx": "N", "ty": "N", "tz": "N", "rx": "N*m", "ry": "N*m", "rz": "N*m"}
     ch += [(f"W_{c}", wrench_units[c], "resultant interface force") for c in setup.coordinates]
     for n, u in zip(setup.output_names, setup.output_units, strict=True):
-        desc = "numerical interface pose" if n in setup.coordinates else "virtual ground force"
+        if n in setup.coordinates:
+            desc = "numerical interface pose"
+        elif n.startswith("a_"):
+            desc = "virtual support acceleration at the interface"
+        else:
+            desc = "virtual ground force"
         ch.append((f"num_{n}", u, desc))
     ch += [(f"xd_{a}", "m", "desired actuator displacement") for a in setup.actuators]
     ch += [(f"cmd_{a}", "m", "actuator command sent") for a in setup.actuators]
