@@ -289,7 +289,7 @@ def run_paced(
     drive_pos, overruns, missed, ext, logged, row = 0, 0, 0, 0, False, 0
     stage_now = 0.0  # stage displacement acting in this tick (written at the previous one)
     backend_dead = False
-    t_start = time.perf_counter_ns()
+    t_start = t_wall = time.perf_counter_ns()
     k = 0
     while k < total and S.st[0] != MODE_STOPPED:
         deadline = t_start + k * dt_ns
@@ -343,6 +343,10 @@ def run_paced(
         stage_now = stage_next
         row += 1
         k += 1
+        if k == 1:
+            # the first exchange loads compiled code and primes the backend (nothing moves
+            # yet): the schedule starts when it is done, so it costs no deadlines
+            t_start = time.perf_counter_ns() - dt_ns
         logged = _log_abort(recorder, setup, S.st, logged)
         if row == block:
             if recorder is not None:
@@ -352,7 +356,7 @@ def run_paced(
                 progress(k, total)
     if row and recorder is not None:
         recorder.push(rec[:row])
-    wall = (time.perf_counter_ns() - t_start) / 1e9
+    wall = (time.perf_counter_ns() - t_wall) / 1e9
     lat = lateness[:k]
     stats = {
         "p50": float(np.percentile(lat, 50)),

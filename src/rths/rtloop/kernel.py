@@ -91,8 +91,10 @@ def loop_step(
     nf = F.shape[0]
     na = xm.shape[0]
     mode = st[0]
-    # ---- 1. guards on the measurements
-    if mode <= 1:
+    # ---- 1. guards on the measurements (an external cause first: its NaNs follow from it)
+    if mode <= 1 and ext_abort > 0:
+        _abort(st, ext_abort, -1, k)
+    if st[0] <= 1:
         for j in range(nf):
             if not np.isfinite(F[j]):
                 _abort(st, 1, j, k)
@@ -115,8 +117,6 @@ def loop_step(
         for i in range(na):
             if abs(xm[i]) > stroke[i]:
                 _abort(st, 5, i, k)
-        if ext_abort > 0:
-            _abort(st, ext_abort, -1, k)
     mode = st[0]
     # ---- ramp factor
     if mode == 0:
