@@ -286,7 +286,9 @@ def run_paced(
     pose = np.zeros(6)
     dt_ns = round(1e9 / setup.fs)
     drive_buf = np.asarray(drive(block), dtype=float)
-    drive_pos, overruns, missed, ext, logged, row = 0, 0, 0, 0, False, 0
+    # drive[k] is the stage displacement of tick k (as offline); the value written at tick k
+    # acts at tick k + 1, so the exchange starts at drive[1] (drive[0] is ramped to zero)
+    drive_pos, overruns, missed, ext, logged, row = 1, 0, 0, 0, False, 0
     stage_now = 0.0  # stage displacement acting in this tick (written at the previous one)
     backend_dead = False
     t_start = t_wall = time.perf_counter_ns()
