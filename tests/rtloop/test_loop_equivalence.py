@@ -6,6 +6,10 @@ the total lateral virtual ground force in the steady window is compared with
 of the run (same segments, same window) and ``Â`` is built analytically: the actuator
 model × the I/O delay (the loop's ZOH steps cancel to first order: the command computed
 at tick ``k`` is the numerical model's pose at ``t_{k+1}``, held from ``t_{k+d}``).
+
+The comparison is made at the coupled system's in-plane modes. (The lateral-only loop also
+has two very lightly damped poles of its own, near 2.27 and 6.06 Hz, whose peak heights
+differ from the prediction by up to 2.4 dB; they are not asserted here.)
 """
 
 from __future__ import annotations
