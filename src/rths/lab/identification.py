@@ -5,7 +5,8 @@ The source's procedure [4.5]: drive every actuator with its own band-limited whi
 ``H (n_freq, n_act, n_act)`` (H1, command → LVDT) with its coherence matrix, and read each
 actuator's magnitude drop, equivalent delay and tracking error off the diagonal.
 
-Metric definitions (per diagonal FRF ``h(f)``)
+Metric definitions (per diagonal FRF ``h(f)``; computed by
+:func:`rths.analysis.tracking.frf_metrics`, re-exported here)
 ----------------------------------------------
 - ``mag_drop_db``: ``20 log10 |h(1 Hz)| − 20 log10 |h(30 Hz)|`` (nearest bins).
 - ``delay_ms``: minus the slope of a least-squares line through the unwrapped phase (rad)
@@ -21,47 +22,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rths.analysis.tracking import frf_metrics
 from rths.errors import BackendError, DataError
 from rths.lab.backend import Backend
 from rths.signals.excitation import band_limited_noise
 from rths.signals.frf import FRFEstimate, coherence_matrix, estimate_frf
 
 __all__ = ["Identification", "frf_metrics", "identify_transfer_system"]
-
-
-def frf_metrics(
-    freq: np.ndarray, h: np.ndarray, *, drop_band=(1.0, 30.0), delay_band=(0.0, 20.0)
-) -> dict[str, float]:
-    """Magnitude drop, equivalent delay and maximum magnitude error of one FRF.
-
-    Parameters
-    ----------
-    freq : (n_freq,) Hz
-    h : (n_freq,) complex, output per input (m/m)
-
-    Returns
-    -------
-    dict with ``mag_drop_db``, ``delay_ms``, ``max_mag_err_db`` (definitions in the module
-    docstring).
-    """
-    freq = np.asarray(freq, float)
-    h = np.asarray(h, complex)
-    if freq.shape != h.shape or freq.size < 4:
-        raise DataError("freq and h must be matching 1-D arrays (at least 4 bins)")
-    mag = 20 * np.log10(np.maximum(np.abs(h), 1e-300))
-    i_lo = int(np.argmin(np.abs(freq - drop_band[0])))
-    i_hi = int(np.argmin(np.abs(freq - drop_band[1])))
-    sel = (freq > delay_band[0]) & (freq <= delay_band[1])
-    if sel.sum() < 3:
-        raise DataError(f"fewer than 3 frequency bins in {delay_band} Hz")
-    phase = np.unwrap(np.angle(h[sel]))
-    w = 2 * np.pi * freq[sel]
-    slope = np.polyfit(w, phase, 1)[0]
-    return {
-        "mag_drop_db": float(mag[i_lo] - mag[i_hi]),
-        "delay_ms": float(-slope * 1e3),
-        "max_mag_err_db": float(np.max(np.abs(mag[sel]))),
-    }
 
 
 @dataclass

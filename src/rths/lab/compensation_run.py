@@ -1,0 +1,375 @@
+"""Identify → fit → design → verify → iterate on a backend (steps 2 of the RTHS procedure).
+
+:func:`run_compensation` is what ``rths compensate`` and ``rths demo`` call.
+
+Tracking tests (:func:`tracking_test`)
+--------------------------------------
+Every actuator is driven with its own (uncorrelated) desired displacement ``x_d``: either
+Gaussian noise with the auto spectrum TPHS predicts for the actual test
+(:func:`rths.transfer.iteration.hybrid_drive_psd`, *hybrid* identification) or flat
+band-limited white noise at a fixed RMS (the source's 0.02 in, *flat*). The command is
+``u = C x_d + K (x_d − x_m)``; ``C x_d`` is filtered ahead of the run. Through the
+:class:`~rths.lab.backend.Backend` interface a sample's LVDT reading arrives with that
+sample's ``step``, so the feedback here acts on the previous reading (``K e^{−iω/fs}``,
+accounted for when the compensator is divided out); without feedback the whole test runs
+as one block. The FRF ``Â = x_m/x_d`` (H1, coherence) is the tracking; dividing the
+compensator out gives the plant ``A`` at the test's own amplitudes.
+
+Hybrid drive levels
+-------------------
+Actuators the test hardly moves (Y1 with the exciter along x) would be identified with
+almost no coherence. Each actuator keeps the predicted spectral *shape* (floored at
+``floor_db`` below its peak so every in-band frequency is excited) but its RMS is raised to
+at least ``min_rms_ratio`` times the largest predicted actuator RMS. This is reported in
+``drive_rms_m``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.signal
+
+from rths.analysis.tracking import frf_metrics
+from rths.errors import BackendError, RthsError, StabilityError
+from rths.lab.backend import Backend
+from rths.signals.excitation import band_limited_noise, psd_noise
+from rths.signals.frf import estimate_frf
+from rths.transfer.compensation import Compensator, design_compensator
+from rths.transfer.iteration import fit_plant, hybrid_drive_psd, plant_from_tracking
+
+__all__ = [
+    "CompensationRun",
+    "TrackingTest",
+    "drive_records",
+    "run_compensation",
+    "tracking_test",
+]
+
+_IN = 0.0254
+
+
+@dataclass(frozen=True, eq=False)
+class TrackingTest:
+    """One tracking test.
+
+    Attributes
+    ----------
+    freq : (n_freq,) Hz
+    tracking : (n_freq, n_act) ``Â_ii = x_m/x_d`` (H1)
+    coherence : (n_freq, n_act) ordinary coherence of ``x_d → x_m``
+    plant : (n_freq, n_act) ``A_ii`` with the compensator divided out
+    metrics : dict per actuator: ``max_mag_err_db``, ``delay_ms`` (0–20 Hz), ``mag_drop_db``
+    drive_rms : (n_act,) m, RMS of ``x_d``
+    command_rms : (n_act,) m, RMS of ``u``
+    """
+
+    freq: np.ndarray
+    tracking: np.ndarray
+    coherence: np.ndarray
+    plant: np.ndarray
+    metrics: dict
+    drive_rms: np.ndarray
+    command_rms: np.ndarray
+
+
+def drive_records(
+    backend: Backend,
+    n: int,
+    rng: np.random.Generator,
+    *,
+    kind: str = "hybrid",
+    system=None,
+    geometry=None,
+    interface_height: float = 0.0,
+    flat_rms: float = 0.02 * _IN,
+    cutoff_hz: float = 60.0,
+    band_hz: float = 30.0,
+    floor_db: float = 40.0,
+    min_rms_ratio: float = 0.3,
+) -> np.ndarray:
+    """Desired actuator displacements ``(n, n_act)`` for a tracking test (module notes)."""
+    fs = backend.fs
+    na = sum(1 for c in backend.inputs if c.kind == "command")
+    if kind == "flat":
+        return band_limited_noise(n, fs, cutoff_hz, flat_rms, rng, na, 8)
+    if kind != "hybrid":
+        raise BackendError(f"unknown drive {kind!r}; use 'hybrid' or 'flat'")
+    if system is None or geometry is None:
+        raise BackendError("hybrid identification needs the test's system and table geometry")
+    f = np.linspace(0.0, band_hz, 1201)[1:]
+    psd = hybrid_drive_psd(system, geometry, interface_height, f)
+    psd = np.maximum(psd, psd.max(axis=0) * 10 ** (-floor_db / 10))
+    rms = np.sqrt(np.trapezoid(psd, f, axis=0))
+    rms = np.maximum(rms, min_rms_ratio * rms.max())
+    return psd_noise(n, f, psd, fs, rng, rms=rms)
+
+
+def tracking_test(
+    backend: Backend,
+    compensator: Compensator,
+    x_d: np.ndarray,
+    *,
+    settle: int = 2048,
+    nperseg: int = 4096,
+    progress: Callable[[int], None] | None = None,
+) -> TrackingTest:
+    """Drive ``x_d`` (``(n, n_act)``, the first ``settle`` samples discarded) through the
+    compensator and the backend; see the module notes for the timing of the feedback."""
+    cmds = [c for c in backend.inputs if c.kind == "command"]
+    names = tuple(c.name for c in cmds)
+    if names != compensator.names:
+        raise BackendError(
+            f"compensator is for {list(compensator.names)}, the backend has {list(names)}"
+        )
+    fs = backend.fs
+    if abs(compensator.fs - fs) > 1e-9 * fs:
+        raise BackendError(f"compensator runs at {compensator.fs} Hz, the backend at {fs} Hz")
+    n, na = x_d.shape
+    ic = [backend.input_index(c) for c in names]
+    il = [i for i, c in enumerate(backend.outputs) if c.kind == "lvdt"]
+    ff = np.column_stack(
+        [
+            scipy.signal.lfilter(c.num, c.den, x_d[:, i])
+            for i, c in enumerate(compensator.feedforward)
+        ]
+    )
+    K = compensator.feedback_gain
+    inputs = np.zeros((n, len(backend.inputs)))
+    if np.any(K != 0):
+        u = np.empty((n, na))
+        xm = np.zeros((n, na))
+        last = np.zeros(na)
+        row = np.zeros(len(backend.inputs))
+        chunk = max(1, n // 50)
+        for k in range(n):
+            u[k] = ff[k] + K * (x_d[k] - last)
+            row[ic] = u[k]
+            y = backend.step(row)
+            last = y[il]
+            xm[k] = last
+            if progress is not None and (k + 1) % chunk == 0:
+                progress(chunk)
+    else:
+        u = ff
+        inputs[:, ic] = u
+        xm = backend.run_block(inputs).outputs[:, il]
+        if progress is not None:
+            progress(n)
+    if not np.all(np.isfinite(xm)):
+        raise StabilityError("the table went unstable during the tracking test", where="lab")
+    xs, ys = x_d[settle:], xm[settle:]
+    est = estimate_frf(xs, ys, fs, nperseg=nperseg)
+    f = est.freq
+    T = np.stack([est.H[:, i, i] for i in range(na)], axis=1)
+    coh = np.stack([est.coherence[:, i, i] for i in range(na)], axis=1)
+    C = compensator.frequency_response(f)
+    Kf = K[None, :] * np.exp(-2j * np.pi * f / fs)[:, None]
+    A = plant_from_tracking(T, C, Kf)
+    metrics = {nm: frf_metrics(f, T[:, i]) for i, nm in enumerate(names)}
+    return TrackingTest(
+        f,
+        T,
+        coh,
+        A,
+        metrics,
+        np.sqrt(np.mean(xs**2, axis=0)),
+        np.sqrt(np.mean(u[settle:] ** 2, axis=0)),
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class CompensationRun:
+    """Result of :func:`run_compensation`.
+
+    Attributes
+    ----------
+    compensator : Compensator
+        The final design (its ``info`` holds the numbers below too).
+    uncompensated, final : TrackingTest
+        Tracking with ``C = 1, K = 0`` and with the final compensator, same drive kind.
+    history : list of dict
+        Per iteration: per-actuator metrics and ``hf_gain_db``.
+    iterations : int
+        Compensators designed.
+    met_targets : bool
+    """
+
+    compensator: Compensator
+    uncompensated: TrackingTest
+    final: TrackingTest
+    history: list = field(default_factory=list)
+    iterations: int = 0
+    met_targets: bool = False
+
+    def summary(self) -> dict:
+        """JSON-ready per-actuator numbers, compensated beside uncompensated."""
+        out = {}
+        for i, n in enumerate(self.compensator.names):
+            m, u = self.final.metrics[n], self.uncompensated.metrics[n]
+            out[n] = {
+                "max_mag_err_db": m["max_mag_err_db"],
+                "delay_ms": m["delay_ms"],
+                "hf_gain_db": self.compensator.info["hf_gain_db"][n],
+                "uncompensated_max_mag_err_db": u["max_mag_err_db"],
+                "uncompensated_delay_ms": u["delay_ms"],
+                "uncompensated_mag_drop_db": u["mag_drop_db"],
+                "drive_rms_m": float(self.final.drive_rms[i]),
+                "command_rms_m": float(self.final.command_rms[i]),
+            }
+        return {
+            "actuators": out,
+            "iterations": self.iterations,
+            "met_targets": self.met_targets,
+            "history": self.history,
+        }
+
+
+def _meets(metrics: dict, mag_db: float, delay_ms: float) -> bool:
+    return all(
+        m["max_mag_err_db"] <= mag_db and abs(m["delay_ms"]) < delay_ms for m in metrics.values()
+    )
+
+
+def run_compensation(
+    backend: Backend,
+    *,
+    system=None,
+    geometry=None,
+    interface_height: float = 0.0,
+    drive: str = "hybrid",
+    iterations: int = 3,
+    duration: float = 48.0,
+    settle: float = 2.0,
+    nperseg: int = 4096,
+    order: int = 5,
+    cutoff_hz: float = 60.0,
+    fit_band: tuple[float, float] = (0.2, 20.0),
+    feedback_gain: float = 0.3,
+    hf_limit_db: float = 40.0,
+    targets: tuple[float, float] = (1.0, 1.0),
+    flat_rms: float = 0.02 * _IN,
+    rng: np.random.Generator | None = None,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> CompensationRun:
+    """Identify, fit, design, verify and iterate until ``targets`` or ``iterations``.
+
+    Parameters
+    ----------
+    backend : Backend
+        Open backend (commands first, LVDT outputs).
+    system, geometry, interface_height
+        The test's notional system, table layout and the interface reference height above
+        the platen origin (m), for the hybrid drive.
+    drive : {"hybrid", "flat"}
+        Drive of every identification (module notes).
+    iterations : int
+        Maximum number of compensators designed (each replaces the previous one: the
+        compensator is divided out of the measured tracking and the plant refitted).
+    duration, settle : float
+        Recorded length and discarded lead-in of each test (s).
+    order, cutoff_hz, fit_band
+        Inverse fit (:func:`rths.transfer.iteration.fit_plant`) and low-pass.
+    feedback_gain, hf_limit_db
+        As :func:`rths.transfer.compensation.design_compensator`.
+    targets : (dB, ms)
+        Stop when every actuator is within ``±dB`` and ``|delay| < ms`` over 0–20 Hz.
+    progress : callable(stage, advance, total), optional
+        Progress callback for long steps (samples).
+
+    Raises
+    ------
+    StabilityError
+        A design over the gain limit or unstable (nothing is returned or written).
+    FitError
+        A plant that cannot be fitted.
+    """
+    rng = rng if rng is not None else np.random.default_rng(0)
+    fs = backend.fs
+    n_set = round(settle * fs)
+    n = n_set + round(duration * fs)
+    names = tuple(c.name for c in backend.inputs if c.kind == "command")
+
+    def test(comp: Compensator, stage: str) -> TrackingTest:
+        x_d = drive_records(
+            backend,
+            n,
+            rng,
+            kind=drive,
+            system=system,
+            geometry=geometry,
+            interface_height=interface_height,
+            flat_rms=flat_rms,
+        )
+        cb = None if progress is None else (lambda k: progress(stage, k, n))
+        return tracking_test(backend, comp, x_d, settle=n_set, nperseg=nperseg, progress=cb)
+
+    unc = test(Compensator.identity(names, fs), "uncompensated")
+    plant = unc.plant
+    coh = unc.coherence
+    history: list = []
+    comp = None
+    final = unc
+    for it in range(1, int(iterations) + 1):
+        fits = []
+        for i, nm in enumerate(names):
+            fits.append(
+                fit_plant(
+                    unc.freq,
+                    plant[:, i],
+                    coh[:, i],
+                    order=order,
+                    band=fit_band,
+                    cutoff_hz=cutoff_hz,
+                    name=nm,
+                )
+            )
+        comp = design_compensator(
+            [f.model for f in fits],
+            names,
+            fs,
+            method="fixed",
+            cutoff_hz=cutoff_hz,
+            feedback_gain=feedback_gain,
+            hf_limit_db=hf_limit_db,
+            info={
+                "fit": {
+                    nm: {"method": f.method, "order": order, "inverse_error": f.inverse_error}
+                    for nm, f in zip(names, fits, strict=True)
+                },
+                "drive": drive,
+            },
+        )
+        final = test(comp, f"iteration {it}")
+        history.append(
+            {
+                "iteration": it,
+                "metrics": final.metrics,
+                "hf_gain_db": comp.info["hf_gain_db"],
+            }
+        )
+        if _meets(final.metrics, *targets):
+            break
+        plant, coh = final.plant, final.coherence
+    if comp is None:
+        raise RthsError("no compensator was designed (iterations must be at least 1)")
+    met = _meets(final.metrics, *targets)
+    info = {
+        **comp.info,
+        "iterations": len(history),
+        "met_targets": met,
+        "targets": {"max_mag_err_db": targets[0], "delay_ms": targets[1]},
+        "tracking": {
+            nm: {"max_mag_err_db": m["max_mag_err_db"], "delay_ms": m["delay_ms"]}
+            for nm, m in final.metrics.items()
+        },
+        "uncompensated": {
+            nm: {"max_mag_err_db": m["max_mag_err_db"], "delay_ms": m["delay_ms"]}
+            for nm, m in unc.metrics.items()
+        },
+        "identification_rms_m": dict(zip(names, map(float, final.drive_rms), strict=True)),
+    }
+    comp = Compensator(comp.names, comp.fs, comp.feedforward, comp.feedback_gain, comp.plants, info)
+    return CompensationRun(comp, unc, final, history, len(history), met)
