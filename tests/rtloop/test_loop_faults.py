@@ -192,3 +192,17 @@ def test_a_slow_first_exchange_does_not_trip_the_watchdog(tmp_path):
     assert not res.outcome.aborted, res.outcome.abort_reason
     assert rec.complete and rec.n_samples == res.outcome.n_samples
     assert rec.channel("mode")[-1] == 3
+
+
+def test_a_quiet_channel_below_one_converter_step_is_not_stuck(tmp_path):
+    """Noise-free converters: the y forces of an x-only test read exactly 0 all run long;
+    they never changed, so the stuck detector must not call them stuck."""
+    from rths.io.records import read_run
+    from rths.rtloop.session import RTHSSession
+
+    cfg = linear_config("6dof", quiet=True, run={"ramp_up_s": 0.5, "ramp_down_s": 0.2})
+    result = RTHSSession(cfg).run(tmp_path / "quiet.h5", duration_s=2.0)
+    assert not result.outcome.aborted
+    rec = read_run(tmp_path / "quiet.h5")
+    assert np.all(rec.channel("S1y") == 0.0)  # the quiet channel really is constant
+    assert rec.n_samples / rec.fs > 2 * cfg.run.safety.stuck_s

@@ -67,7 +67,7 @@ class LoopState:
             xd=np.zeros(na),
             xc=np.zeros(nc),
             xc_next=np.zeros(nc),
-            stuck_cnt=np.zeros(nf, np.int64),
+            stuck_cnt=np.full(nf, -1, np.int64),  # −1: not armed until the channel changes
             F_prev=np.full(nf, np.nan),
             env=np.zeros(na),
             st=np.zeros(8, np.int64),
@@ -269,7 +269,8 @@ def run_paced(
 
     ``fault(k, outputs) -> outputs`` may alter what the loop sees (fault-injection tests).
     A backend exception ends the exchange: the loop aborts ("backend stopped answering"),
-    the event is logged and ramp-down commands are attempted.
+    the event is logged and nothing more is written to the backend (a rig's own servo
+    controller holds its last command; the record still shows the loop's ramp-down).
     """
     S = LoopState.new(setup)
     ms, cs = setup.numerical, setup.compensator_ss

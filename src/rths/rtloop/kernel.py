@@ -4,8 +4,9 @@ commands, with safety, ramps and abort handling inside.
 Per sample ``k`` (:func:`loop_step`), on preallocated arrays only:
 
 1. guards on the measurements: non-finite values, a force channel stuck at one value for
-   ``n_stuck`` samples, interface force limit, measured stroke, an external abort code
-   (watchdog, backend failure, operator) passed in by the clock;
+   ``n_stuck`` samples (counted once the channel has changed at least once), interface
+   force limit, measured stroke, an external abort code (watchdog, backend failure,
+   operator) passed in by the clock;
 2. resultant wrench ``W = T_w F`` at the interface reference;
 3. numerical substructure, exact ZOH modal step (:func:`rths.rtloop.substructure.modal_step`):
    its first ``r`` outputs are the interface pose commanded, the rest virtual sensors;
@@ -105,9 +106,12 @@ def loop_step(
                 break
     if st[0] <= 1:
         for j in range(nf):
+            # a channel is armed once it has changed at least once: one that never moved
+            # (below one converter step) is quiet, not stuck
             if F[j] == F_prev[j]:
-                stuck_cnt[j] += 1
-            else:
+                if stuck_cnt[j] >= 0:
+                    stuck_cnt[j] += 1
+            elif np.isfinite(F_prev[j]):
                 stuck_cnt[j] = 0
             F_prev[j] = F[j]
             if stuck_cnt[j] >= n_stuck:

@@ -18,6 +18,7 @@ import numpy as np
 
 from rths.errors import ConfigError, StabilityError
 from rths.io.config import TestConfig, load_config
+from rths.io.jsonfile import to_json
 from rths.io.records import Channel, RunRecorder
 from rths.lab.virtual import virtual_lab_from_config
 from rths.models.notional import NotionalSystem, notional_from_config
@@ -233,6 +234,9 @@ class RTHSSession:
             },
             "gate": {k: v for k, v in gate.summary().items()},
             "drive": {"seed": int(self.config.run.seed), "kind": "band-limited white noise"},
+            # the validated config as run (SI numbers): config_from_dict(json.loads(...))
+            # rebuilds it even when it did not come from the file stored as config text
+            "config_json": to_json(self.config.model_dump(mode="json")),
         }  # fmt: skip
         if self.compensator is not None and hasattr(self.compensator, "to_dict"):
             import json
