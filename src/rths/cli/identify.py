@@ -70,7 +70,7 @@ def identify_command(
         None, "--payload/--no-payload", help="Equipment aboard the table (default: config)."
     ),
     compensator: Path = typer.Option(
-        None, "--compensator", help="Identify with a compensator in the loop (not yet available)."
+        None, "--compensator", help="Identify with a compensator (compensator.json) in the loop."
     ),
     out: Path = typer.Option(..., "--out", help="Output folder for plots and JSON."),
     seed: int = typer.Option(None, "--seed", help="Noise seed (default: lab.seed)."),
@@ -84,12 +84,15 @@ def identify_command(
     from rths.models.notional import notional_from_config
     from rths.units import parse_quantity
 
+    comp = None
     if compensator is not None:
-        raise ConfigError(
-            "identification with a compensator in the loop is not available yet",
-            where="--compensator",
-            hint="compensators arrive with issue 5; identify uncompensated for now",
-        )
+        from rths.errors import DataError
+        from rths.transfer.compensation import Compensator
+
+        try:
+            comp = Compensator.load(compensator)
+        except DataError as exc:
+            raise DataError(exc.message, where=f"--compensator {exc.where}") from None
     cfg = load_config(config)
     lab_cfg = lab_config_from_dict(cfg.lab, source=f"{config}: lab")
     system = notional_from_config(cfg)
@@ -101,17 +104,33 @@ def identify_command(
     ic = lab_cfg.identification
     rng = np.random.default_rng(lab_cfg.seed if seed is None else seed)
     with backend:
-        ident = identify_transfer_system(
-            backend,
-            rms=rms_m,
-            cutoff_hz=ic.cutoff_hz,
-            order=ic.order,
-            duration=ic.duration,
-            settle=ic.settle,
-            nperseg=ic.nperseg,
-            rng=rng,
-        )
+        if comp is not None:
+            from rths.lab.compensation_run import identify_compensated
+
+            ident = identify_compensated(
+                backend,
+                comp,
+                rms=rms_m,
+                cutoff_hz=ic.cutoff_hz,
+                order=ic.order,
+                duration=ic.duration,
+                settle=ic.settle,
+                nperseg=ic.nperseg,
+                rng=rng,
+            )
+        else:
+            ident = identify_transfer_system(
+                backend,
+                rms=rms_m,
+                cutoff_hz=ic.cutoff_hz,
+                order=ic.order,
+                duration=ic.duration,
+                settle=ic.settle,
+                nperseg=ic.nperseg,
+                rng=rng,
+            )
     result = ident.to_dict()
+    result["compensator"] = None if compensator is None else str(compensator)
     result["payload"] = bool(backend.has_payload) if hasattr(backend, "has_payload") else None
     figures = _plots(ident, out_dir)
     result["files"] = [str(p) for p in figures] + [str(out_dir / "identification.json")]

@@ -35,9 +35,9 @@ def _root(
 
 def _register() -> None:
     # One line per command module; each module defines ``register(app)``.
-    from rths.cli import analyze, darby, demo, fit, identify, inspect, run
+    from rths.cli import analyze, compensate, darby, demo, fit, identify, inspect, run, stability
 
-    for module in (darby, analyze, demo, identify, fit, inspect, run):
+    for module in (darby, analyze, demo, identify, fit, inspect, run, compensate, stability):
         module.register(app)
     # -- further command modules register below this line --
 

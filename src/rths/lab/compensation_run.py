@@ -36,7 +36,7 @@ from rths.analysis.tracking import frf_metrics
 from rths.errors import BackendError, RthsError, StabilityError
 from rths.lab.backend import Backend
 from rths.signals.excitation import band_limited_noise, psd_noise
-from rths.signals.frf import estimate_frf
+from rths.signals.frf import FRFEstimate, coherence_matrix, estimate_frf
 from rths.transfer.compensation import Compensator, design_compensator
 from rths.transfer.iteration import fit_plant, hybrid_drive_psd, plant_from_tracking
 
@@ -44,6 +44,8 @@ __all__ = [
     "CompensationRun",
     "TrackingTest",
     "drive_records",
+    "identify_compensated",
+    "lab_for_test",
     "run_compensation",
     "tracking_test",
 ]
@@ -73,6 +75,7 @@ class TrackingTest:
     metrics: dict
     drive_rms: np.ndarray
     command_rms: np.ndarray
+    frf: FRFEstimate | None = None
 
 
 def drive_records(
@@ -177,6 +180,7 @@ def tracking_test(
         metrics,
         np.sqrt(np.mean(xs**2, axis=0)),
         np.sqrt(np.mean(u[settle:] ** 2, axis=0)),
+        est,
     )
 
 
@@ -225,6 +229,19 @@ class CompensationRun:
             "met_targets": self.met_targets,
             "history": self.history,
         }
+
+
+def _stable_fit(freq, h, coh, order, band, cutoff_hz, name):
+    """The inverse fit of the highest order ``≤ order`` (down to 3) that is stable."""
+    from rths.errors import FitError
+
+    err = None
+    for n in range(int(order), 2, -1):
+        try:
+            return fit_plant(freq, h, coh, order=n, band=band, cutoff_hz=cutoff_hz, name=name)
+        except FitError as exc:
+            err = exc
+    raise err
 
 
 def _meets(metrics: dict, mag_db: float, delay_ms: float) -> bool:
@@ -313,19 +330,10 @@ def run_compensation(
     comp = None
     final = unc
     for it in range(1, int(iterations) + 1):
-        fits = []
-        for i, nm in enumerate(names):
-            fits.append(
-                fit_plant(
-                    unc.freq,
-                    plant[:, i],
-                    coh[:, i],
-                    order=order,
-                    band=fit_band,
-                    cutoff_hz=cutoff_hz,
-                    name=nm,
-                )
-            )
+        fits = [
+            _stable_fit(unc.freq, plant[:, i], coh[:, i], order, fit_band, cutoff_hz, nm)
+            for i, nm in enumerate(names)
+        ]
         comp = design_compensator(
             [f.model for f in fits],
             names,
@@ -336,7 +344,11 @@ def run_compensation(
             hf_limit_db=hf_limit_db,
             info={
                 "fit": {
-                    nm: {"method": f.method, "order": order, "inverse_error": f.inverse_error}
+                    nm: {
+                        "method": f.method,
+                        "order": f.model.den.size - 1,
+                        "inverse_error": f.inverse_error,
+                    }
                     for nm, f in zip(names, fits, strict=True)
                 },
                 "drive": drive,
@@ -373,3 +385,51 @@ def run_compensation(
     }
     comp = Compensator(comp.names, comp.fs, comp.feedforward, comp.feedback_gain, comp.plants, info)
     return CompensationRun(comp, unc, final, history, len(history), met)
+
+
+def lab_for_test(cfg, source: str = "lab"):
+    """``(LabConfig, NotionalSystem)`` of a test config for compensation and stability.
+
+    The ``[lab]`` section is validated as usual; when it does not name a ``table`` the test's
+    coupling picks it: ``"lateral"`` (the source's uniaxial test) → the uniaxial table,
+    otherwise the 6-DOF table.
+    """
+    from rths.io.config_lab import lab_config_from_dict
+    from rths.models.notional import notional_from_config
+
+    raw = dict(cfg.lab or {})
+    if "table" not in raw:
+        raw["table"] = "uniaxial" if cfg.test.coupling == "lateral" else "6dof"
+    return lab_config_from_dict(raw, source=source), notional_from_config(cfg)
+
+
+def identify_compensated(
+    backend: Backend,
+    compensator: Compensator,
+    *,
+    rms: float = 0.02 * _IN,
+    cutoff_hz: float = 60.0,
+    order: int = 8,
+    duration: float = 64.0,
+    settle: float = 2.0,
+    nperseg: int = 4096,
+    rng: np.random.Generator | None = None,
+):
+    """:func:`rths.lab.identification.identify_transfer_system` with a compensator in the
+    loop: uncorrelated BLWN ``x_d`` through ``u = C x_d + K (x_d − x_m)``; the FRF and its
+    metrics are of ``x_d → x_m`` (the tracking). Returns an
+    :class:`~rths.lab.identification.Identification`."""
+    from rths.lab.identification import Identification
+
+    rng = rng if rng is not None else np.random.default_rng(0)
+    fs = backend.fs
+    n_set, n_rec = round(settle * fs), round(duration * fs)
+    na = compensator.n_act
+    x_d = band_limited_noise(n_set + n_rec, fs, cutoff_hz, rms, rng, na, order)
+    t = tracking_test(backend, compensator, x_d, settle=n_set, nperseg=nperseg)
+    est = t.frf
+    cm = coherence_matrix(est, (1.0, 30.0))
+    off = cm[~np.eye(na, dtype=bool)]
+    return Identification(
+        est, compensator.names, cm, t.metrics, float(off.max()) if off.size else 0.0, float(rms)
+    )

@@ -1,0 +1,146 @@
+"""``rths compensate``: identify → fit → design → verify → iterate on the configured backend.
+
+Writes to ``--out``: ``compensator.json`` (reloadable with
+:meth:`rths.transfer.compensation.Compensator.load`, used by ``rths identify --compensator``,
+``rths stability --compensator`` and the RT loop), ``tracking.png`` (magnitude, phase and
+coherence of ``x_m/x_d`` per actuator, uncompensated and compensated), ``compensator_gain.png``
+(``|C|`` up to Nyquist with the limit) and ``compensation.json`` (per actuator
+``max_mag_err_db`` and ``delay_ms`` over 0–20 Hz, ``hf_gain_db``, the uncompensated numbers
+beside them, iterations used). The table is picked by :func:`rths.lab.compensation_run.lab_for_test`
+(lateral coupling → uniaxial table unless ``[lab] table`` says otherwise).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import typer
+
+from rths.cli._common import emit_json, ensure_out_dir, to_json, user_errors
+from rths.errors import ConfigError
+
+__all__ = ["register"]
+
+
+def _plots(run, out: Path) -> list[Path]:
+    from rths.report.plotting import new_figure, save_figure
+
+    names = run.compensator.names
+    fig, ax = new_figure(3, 1, width=9, height=9, sharex=True)
+    ax = ax[:, 0]
+    colors = [f"C{i}" for i in range(len(names))]
+    for test, style, label in ((run.uncompensated, ":", "uncomp."), (run.final, "-", "comp.")):
+        f = test.freq
+        sel = (f > 0) & (f <= 40)
+        for i, n in enumerate(names):
+            h = test.tracking[sel, i]
+            kw = {"color": colors[i], "ls": style, "label": f"{n} {label}"}
+            ax[0].plot(f[sel], 20 * np.log10(np.abs(h)), **kw)
+            ax[1].plot(f[sel], np.degrees(np.unwrap(np.angle(h))), **kw)
+            ax[2].plot(f[sel], test.coherence[sel, i], **kw)
+    for a in ax[:2]:
+        a.axvspan(0, 20, color="0.9", zorder=0)
+    ax[0].set_ylabel("|x_m/x_d| (dB)")
+    ax[1].set_ylabel("phase (deg)")
+    ax[2].set_ylabel("coherence")
+    ax[2].set_ylim(0, 1.05)
+    ax[2].set_xlabel("frequency (Hz)")
+    ax[0].legend(ncol=2, fontsize=7)
+    ax[0].set_title("Tracking x_d → x_m: uncompensated (dotted) and compensated (solid)")
+    paths = [save_figure(fig, out / "tracking.png")]
+    fig, a = new_figure(width=8, height=4.5)
+    c = run.compensator
+    f = np.linspace(0.1, c.fs / 2, 2048)
+    H = c.frequency_response(f)
+    for i, n in enumerate(names):
+        a.semilogx(f, 20 * np.log10(np.abs(H[:, i])), label=n)
+    a.axhline(c.info["hf_limit_db"], color="k", ls="--", label="limit")
+    a.set_xlabel("frequency (Hz)")
+    a.set_ylabel("|C| (dB)")
+    a.set_title("Feedforward compensator gain up to Nyquist")
+    a.legend(fontsize=8)
+    paths.append(save_figure(fig, out / "compensator_gain.png"))
+    return paths
+
+
+@user_errors
+def compensate_command(
+    config: Path = typer.Argument(..., help="Test configuration (TOML) with an optional [lab]."),
+    out: Path = typer.Option(..., "--out", help="Output folder."),
+    iterations: int = typer.Option(3, "--iterations", help="Maximum compensators designed."),
+    hybrid: bool = typer.Option(
+        True, "--hybrid/--flat", help="Drive with the TPHS-predicted spectra or flat BLWN."
+    ),
+    hf_limit: float = typer.Option(40.0, "--hf-limit", help="Compensator gain limit (dB)."),
+    cutoff: float = typer.Option(60.0, "--cutoff", help="Low-pass cutoff f_c (Hz)."),
+    order: int = typer.Option(5, "--order", help="Fitted model order (constant numerator)."),
+    feedback: float = typer.Option(0.3, "--feedback", help="Feedback gain K."),
+    duration: float = typer.Option(48.0, "--duration", help="Seconds recorded per test."),
+    seed: int = typer.Option(None, "--seed", help="Noise seed (default: lab.seed)."),
+    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
+) -> None:
+    """Design and verify the transfer-system compensator (LPIC + feedback)."""
+    from rths.io.config import load_config
+    from rths.lab.backend import get_backend
+    from rths.lab.compensation_run import lab_for_test, run_compensation
+
+    if iterations < 1:
+        raise ConfigError("must be at least 1", where="--iterations")
+    if not duration > 4:
+        raise ConfigError("must be longer than 4 s", where="--duration")
+    cfg = load_config(config)
+    lab_cfg, system = lab_for_test(cfg, f"{config}: lab")
+    out_dir = ensure_out_dir(out)
+    backend = get_backend(lab_cfg.backend, config=lab_cfg, system=system)
+    rng = np.random.default_rng(lab_cfg.seed if seed is None else seed)
+    from rich.progress import Progress
+
+    with Progress(transient=True, disable=as_json) as bar, backend:
+        tasks: dict = {}
+
+        def progress(stage: str, k: int, n: int) -> None:
+            if stage not in tasks:
+                tasks[stage] = bar.add_task(stage, total=n)
+            bar.advance(tasks[stage], k)
+
+        run = run_compensation(
+            backend,
+            system=system,
+            geometry=backend.geometry,
+            interface_height=lab_cfg.fixture.interface_height,
+            drive="hybrid" if hybrid else "flat",
+            iterations=iterations,
+            duration=duration,
+            order=order,
+            cutoff_hz=cutoff,
+            feedback_gain=feedback,
+            hf_limit_db=hf_limit,
+            rng=rng,
+            progress=progress,
+        )
+    comp_path = run.compensator.save(out_dir / "compensator.json")
+    result = run.summary()
+    result["drive"] = "hybrid" if hybrid else "flat"
+    result["files"] = [str(p) for p in _plots(run, out_dir)] + [
+        str(comp_path),
+        str(out_dir / "compensation.json"),
+    ]
+    (out_dir / "compensation.json").write_text(to_json(result) + "\n", encoding="utf-8")
+    if as_json:
+        emit_json(result)
+    else:
+        for n, m in result["actuators"].items():
+            typer.echo(
+                f"{n}: {m['max_mag_err_db']:.2f} dB, {m['delay_ms']:.2f} ms (uncompensated "
+                f"{m['uncompensated_max_mag_err_db']:.1f} dB, {m['uncompensated_delay_ms']:.1f} "
+                f"ms), |C| up to Nyquist {m['hf_gain_db']:.1f} dB"
+            )
+        typer.echo(
+            f"{run.iterations} iteration(s), targets {'met' if run.met_targets else 'NOT met'};"
+            f" wrote {out_dir}"
+        )
+
+
+def register(app: typer.Typer) -> None:
+    app.command("compensate")(compensate_command)

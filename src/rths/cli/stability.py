@@ -1,0 +1,91 @@
+"""``rths stability``: will the loop be stable and accurate before anything moves?
+
+Writes to ``--out``: ``stability.png`` (``σ_max(Δ T0)`` over frequency for the uncompensated
+table, feedforward only and feedforward + feedback, with the 0 dB robust-stability and
+−20 dB robust-performance lines) and ``stability.json`` (per case the peak, the bands where
+``σ ≥ 0 dB``, ``−20 ≤ σ < 0 dB`` and ``σ < −20 dB``; the pure-delay margin with its critical
+frequency; the sampled-loop poles verdict and margin). Without ``--compensator`` the
+uncompensated table comes from linearising the configured virtual table
+(:meth:`rths.lab.virtual.VirtualLab.linearize`) with its I/O delay and hold (details in
+:mod:`rths.lab.loop_check`). Exit code 2 with one line when the compensated sampled loop is
+predicted unstable.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from rths.cli._common import emit_json, ensure_out_dir, to_json, user_errors
+
+__all__ = ["register"]
+
+
+def _plot(freq, curves, out: Path) -> Path:
+    from rths.report.plotting import new_figure, save_figure
+
+    fig, ax = new_figure(width=9, height=4.8)
+    for name, db in curves.items():
+        ax.plot(freq, db, label=name)
+    ax.axhline(0.0, color="k", lw=1, label="robust stability (0 dB)")
+    ax.axhline(-20.0, color="k", ls="--", lw=1, label="robust performance (−20 dB)")
+    ax.set_xlabel("frequency (Hz)")
+    ax.set_ylabel("σ_max(Δ T0) (dB)")
+    ax.set_title("Robustness of the RTHS loop")
+    ax.legend(fontsize=8)
+    return save_figure(fig, out / "stability.png")
+
+
+@user_errors
+def stability_command(
+    config: Path = typer.Argument(..., help="Test configuration (TOML) with an optional [lab]."),
+    compensator: Path = typer.Option(None, "--compensator", help="compensator.json to check."),
+    out: Path = typer.Option(..., "--out", help="Output folder."),
+    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
+) -> None:
+    """σ_max(ΔT0) bands, delay margin and sampled-loop poles of the planned test."""
+    from rths.errors import DataError, StabilityError
+    from rths.io.config import load_config
+    from rths.lab.backend import get_backend
+    from rths.lab.compensation_run import lab_for_test
+    from rths.lab.loop_check import loop_check
+    from rths.transfer.compensation import Compensator
+
+    comp = None
+    if compensator is not None:
+        try:
+            comp = Compensator.load(compensator)
+        except DataError as exc:
+            raise DataError(exc.message, where=f"--compensator {exc.where}") from None
+    cfg = load_config(config)
+    lab_cfg, system = lab_for_test(cfg, f"{config}: lab")
+    out_dir = ensure_out_dir(out)
+    backend = get_backend(lab_cfg.backend, config=lab_cfg, system=system)
+    summary, freq, curves = loop_check(backend, system, lab_cfg.fixture.interface_height, comp)
+    summary["files"] = [str(_plot(freq, curves, out_dir)), str(out_dir / "stability.json")]
+    (out_dir / "stability.json").write_text(to_json(summary) + "\n", encoding="utf-8")
+    if as_json:
+        emit_json(summary)
+    else:
+        for name, r in summary["robustness"].items():
+            typer.echo(f"{name}: peak σ_max(ΔT0) {r['peak_db']:.1f} dB at {r['peak_hz']:.2f} Hz")
+        dm = summary["delay_margin"]
+        typer.echo(f"delay margin {dm['delay_margin_ms']:.2f} ms at {dm['critical_hz']:.2f} Hz")
+        for name, s in summary["sampled_loop"].items():
+            typer.echo(
+                f"sampled loop ({name}): {'stable' if s['stable'] else 'UNSTABLE'}, "
+                f"spectral radius {s['spectral_radius']:.6f}"
+            )
+    loop = summary["sampled_loop"].get("compensated")
+    if loop is not None and not loop["stable"]:
+        raise StabilityError(
+            f"the compensated sampled loop is unstable (spectral radius "
+            f"{loop['spectral_radius']:.6f} ≥ 1 at {loop['critical_pole_hz']:.1f} Hz)",
+            where=str(compensator),
+            hint="do not run this test; redesign the compensator",
+        )
+
+
+def register(app: typer.Typer) -> None:
+    app.command("stability")(stability_command)

@@ -1,0 +1,80 @@
+"""Compensation of the virtual 6-DOF table with the equipment aboard (hybrid identification),
+and the loop checks with the compensator. Slow: about 15 s of simulation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rths.errors import StabilityError
+from rths.io.config import load_config
+from rths.lab.compensation_run import lab_for_test, run_compensation
+from rths.lab.loop_check import loop_check
+from rths.lab.virtual import virtual_lab_from_config
+from rths.transfer.compensation import Compensator
+
+
+@pytest.fixture(scope="module")
+def six_dof(example_paths):
+    cfg = load_config(example_paths["6dof"])
+    lab, system = lab_for_test(cfg)
+    return lab, system
+
+
+@pytest.fixture(scope="module")
+def run6(six_dof):
+    lab, system = six_dof
+    vl = virtual_lab_from_config(lab, system, payload=True)
+    with vl:
+        return run_compensation(
+            vl,
+            system=system,
+            geometry=vl.geometry,
+            interface_height=lab.fixture.interface_height,
+            drive="hybrid",
+            iterations=3,
+            duration=32.0,
+            hf_limit_db=80.0,
+            rng=np.random.default_rng(0),
+        ), vl
+
+
+@pytest.mark.slow
+def test_hybrid_compensation_of_all_six_actuators(run6, tmp_path):
+    run, _ = run6
+    s = run.summary()["actuators"]
+    assert set(s) == {"X1", "X2", "Y1", "Z1", "Z2", "Z3"}
+    for name, m in s.items():
+        # uncompensated as the source measured it [4.5]
+        assert m["uncompensated_max_mag_err_db"] > 14 and 24 < m["uncompensated_delay_ms"] < 31
+        # compensated (fresh identification at the TPHS-predicted spectrum, final design);
+        # the ±1 dB target is not reached on every actuator at this gain, see the report
+        assert m["max_mag_err_db"] < 2.5, name
+        assert abs(m["delay_ms"]) < 1.0, name
+        assert m["hf_gain_db"] <= 80.0
+    comp = Compensator.load(run.compensator.save(tmp_path / "c.json"))
+    f = np.linspace(0, 512, 257)
+    np.testing.assert_allclose(comp.frequency_response(f), run.compensator.frequency_response(f))
+
+
+@pytest.mark.slow
+def test_the_same_design_is_refused_at_40_db(run6):
+    from rths.transfer.compensation import design_compensator
+
+    run, _ = run6
+    with pytest.raises(StabilityError, match="above the 40 dB limit"):
+        design_compensator(
+            run.compensator.plants, run.compensator.names, 1024.0, cutoff_hz=60.0, hf_limit_db=40.0
+        )
+
+
+@pytest.mark.slow
+def test_sigma_bands_with_the_compensator(run6, six_dof):
+    run, vl = run6
+    lab, system = six_dof
+    summary, _, _ = loop_check(vl, system, lab.fixture.interface_height, run.compensator)
+    rob = summary["robustness"]
+    assert rob["uncompensated"]["peak_db"] > 0
+    assert rob["feedforward"]["peak_db"] < 0 and rob["feedforward+feedback"]["peak_db"] < 0
+    assert rob["feedforward+feedback"]["robustly_stable"]
+    assert rob["feedforward+feedback"]["performance_bands_hz"]
