@@ -28,6 +28,8 @@ def test_compensator_over_the_gain_limit_is_refused_and_not_written(tmp_path, ex
             "20",
             "--iterations",
             "1",
+            "--hf-limit",
+            "40",  # the example config allows more for the virtual lab
         ],
     )
     assert res.exit_code == 2

@@ -68,15 +68,19 @@ def _plots(run, out: Path) -> list[Path]:
 def compensate_command(
     config: Path = typer.Argument(..., help="Test configuration (TOML) with an optional [lab]."),
     out: Path = typer.Option(..., "--out", help="Output folder."),
-    iterations: int = typer.Option(3, "--iterations", help="Maximum compensators designed."),
-    hybrid: bool = typer.Option(
-        True, "--hybrid/--flat", help="Drive with the TPHS-predicted spectra or flat BLWN."
+    iterations: int = typer.Option(
+        None, "--iterations", help="Maximum compensators designed [compensation]."
     ),
-    hf_limit: float = typer.Option(40.0, "--hf-limit", help="Compensator gain limit (dB)."),
-    cutoff: float = typer.Option(60.0, "--cutoff", help="Low-pass cutoff f_c (Hz)."),
-    order: int = typer.Option(5, "--order", help="Fitted model order (constant numerator)."),
-    feedback: float = typer.Option(0.3, "--feedback", help="Feedback gain K."),
-    duration: float = typer.Option(48.0, "--duration", help="Seconds recorded per test."),
+    hybrid: bool = typer.Option(
+        None, "--hybrid/--flat", help="Drive with the TPHS-predicted spectra or flat BLWN."
+    ),
+    hf_limit: float = typer.Option(
+        None, "--hf-limit", help="Compensator gain limit (dB) [compensation], default 40."
+    ),
+    cutoff: float = typer.Option(None, "--cutoff", help="Low-pass cutoff f_c (Hz)."),
+    order: int = typer.Option(None, "--order", help="Fitted model order (constant numerator)."),
+    feedback: float = typer.Option(None, "--feedback", help="Feedback gain K."),
+    duration: float = typer.Option(None, "--duration", help="Seconds recorded per test."),
     seed: int = typer.Option(None, "--seed", help="Noise seed (default: lab.seed)."),
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ) -> None:
@@ -85,11 +89,19 @@ def compensate_command(
     from rths.lab.backend import get_backend
     from rths.lab.compensation_run import lab_for_test, run_compensation
 
+    cfg = load_config(config)
+    c = cfg.compensation  # command-line values override the config's [compensation]
+    iterations = c.iterations if iterations is None else iterations
+    hybrid = c.hybrid if hybrid is None else hybrid
+    hf_limit = c.hf_limit_db if hf_limit is None else hf_limit
+    cutoff = c.cutoff_hz if cutoff is None else cutoff
+    order = c.order if order is None else order
+    feedback = c.feedback_gain if feedback is None else feedback
+    duration = c.duration_s if duration is None else duration
     if iterations < 1:
         raise ConfigError("must be at least 1", where="--iterations")
     if not duration > 4:
         raise ConfigError("must be longer than 4 s", where="--duration")
-    cfg = load_config(config)
     lab_cfg, system = lab_for_test(cfg, f"{config}: lab")
     out_dir = ensure_out_dir(out)
     backend = get_backend(lab_cfg.backend, config=lab_cfg, system=system)

@@ -21,6 +21,7 @@ from rths.units import parse_quantity
 
 __all__ = [
     "AnalysisConfig",
+    "CompensationConfig",
     "EquipmentConfig",
     "ExciterConfig",
     "IsolatorConfig",
@@ -184,6 +185,22 @@ class AnalysisConfig(_Strict):
     delays_ms: list[Annotated[float, Field(ge=0)]] = [0.0, 5.0, 10.0, 20.0]
 
 
+class CompensationConfig(_Strict):
+    """Defaults of ``rths compensate`` (each can be overridden on the command line)."""
+
+    hf_limit_db: float = Field(
+        default=40.0, gt=0, description="Limit of the compensator's gain up to Nyquist (dB)."
+    )
+    cutoff_hz: float = Field(default=60.0, gt=0, description="Low-pass cutoff f_c (Hz).")
+    order: int = Field(default=5, ge=1, le=10, description="Fitted model order.")
+    feedback_gain: float = Field(default=0.3, ge=0, description="Feedback gain K.")
+    iterations: int = Field(default=3, ge=1, le=10)
+    duration_s: float = Field(default=48.0, gt=4, description="Seconds recorded per test.")
+    hybrid: bool = Field(
+        default=True, description="Identify with the TPHS-predicted spectra (else flat BLWN)."
+    )
+
+
 class SafetyConfig(_Strict):
     """Limits and detectors that live inside the loop (every abort ramps to neutral)."""
 
@@ -191,7 +208,7 @@ class SafetyConfig(_Strict):
         default=1.0, gt=0, le=1.0, description="Command limit as a fraction of each stroke."
     )
     velocity: Annotated[float, Field(gt=0)] = Field(
-        default=0.5, description="Command velocity limit per actuator (m/s)."
+        default=1.0, description="Command velocity limit per actuator (m/s)."
     )
     force: Annotated[float, Field(gt=0)] = Field(
         default=2000.0, description="Interface force limit per sensor direction (N)."
@@ -208,6 +225,15 @@ class SafetyConfig(_Strict):
     )
     watchdog_missed: int = Field(
         default=10, ge=1, description="Consecutive missed deadlines that abort a paced run."
+    )
+    gate_growth_per_s: float = Field(
+        default=1.0,
+        ge=0,
+        description=(
+            "The pre-run gate refuses a loop whose fastest predicted growth rate "
+            "(ln ρ · fs, 1/s) exceeds this; slower predicted growth is run under the "
+            "in-loop detector with a logged warning."
+        ),
     )
 
 
@@ -235,6 +261,7 @@ class TestConfig(_Strict):
     support: SupportConfig
     analysis: AnalysisConfig = AnalysisConfig()
     run: RunConfig = RunConfig()
+    compensation: CompensationConfig = CompensationConfig()
     lab: dict[str, Any] | None = Field(
         default=None, description="Lab/backend section, validated by the lab layer."
     )

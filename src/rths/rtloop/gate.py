@@ -25,17 +25,38 @@ __all__ = ["GateResult", "drop_inert_states", "loop_plant", "stability_gate"]
 
 @dataclass(frozen=True)
 class GateResult:
-    """Verdict of the pre-run gate: ``stable``, spectral radius, critical pole frequency."""
+    """Verdict of the pre-run gate.
+
+    Attributes
+    ----------
+    stable : bool
+        Spectral radius of the sampled loop below 1.
+    spectral_radius, critical_hz : the largest pole's magnitude and frequency
+    growth_per_s : ``ln ρ · fs``, the fastest predicted growth rate (negative: decay)
+    passed : bool
+        Whether the gate lets the run start: stable, or growing slower than
+        ``growth_limit`` (the linear model is uncertain — friction, amplitude — and the
+        in-loop detector watches a slow growth; the verdict is logged either way).
+    """
 
     stable: bool
     spectral_radius: float
     critical_hz: float
     method: str
+    growth_per_s: float = 0.0
+    growth_limit: float = 0.0
+
+    @property
+    def passed(self) -> bool:
+        return self.stable or self.growth_per_s <= self.growth_limit
 
     def summary(self) -> dict:
         return {
             "stable": self.stable,
+            "passed": self.passed,
             "spectral_radius": self.spectral_radius,
+            "growth_per_s": self.growth_per_s,
+            "growth_limit_per_s": self.growth_limit,
             "critical_pole_hz": self.critical_hz,
             "method": self.method,
         }
@@ -43,7 +64,8 @@ class GateResult:
     def reason(self) -> str:
         return (
             f"the sampled RTHS loop is unstable: spectral radius {self.spectral_radius:.4f} "
-            f"≥ 1 (pole at {self.critical_hz:.2f} Hz)"
+            f"≥ 1 (pole at {self.critical_hz:.2f} Hz, growth {self.growth_per_s:.2f}/s above "
+            f"the gate's {self.growth_limit:g}/s)"
         )
 
 
@@ -85,7 +107,9 @@ def loop_plant(setup: LoopSetup, table: StateSpace) -> StateSpace:
     return drop_inert_states(StateSpace(table.A, table.B, C, D))
 
 
-def stability_gate(setup: LoopSetup, plant: StateSpace, io_delay: int) -> GateResult:
+def stability_gate(
+    setup: LoopSetup, plant: StateSpace, io_delay: int, growth_limit: float = 0.0
+) -> GateResult:
     """Spectral radius of the sampled loop of ``setup`` with ``plant`` (commands → [wrench
     in loop coordinates, LVDTs], e.g. from :func:`loop_plant`)."""
     numerical = setup.numerical.model.select(outputs=list(range(setup.r)))
@@ -99,4 +123,8 @@ def stability_gate(setup: LoopSetup, plant: StateSpace, io_delay: int) -> GateRe
         io_delay_samples=io_delay,
     )
     s = res.summary()
-    return GateResult(res.stable, res.spectral_radius, s["critical_pole_hz"], "sampled-loop poles")
+    growth = float(np.log(max(res.spectral_radius, 1e-300)) * setup.fs)
+    return GateResult(
+        res.stable, res.spectral_radius, s["critical_pole_hz"], "sampled-loop poles", growth,
+        float(growth_limit),
+    )  # fmt: skip

@@ -56,7 +56,7 @@ class RunResult:
             **self.outcome.summary(),
             "record": str(self.record),
             "gate": None if self.gate is None else self.gate.summary(),
-            "gate_overridden": self.forced and self.gate is not None and not self.gate.stable,
+            "gate_overridden": self.forced and self.gate is not None and not self.gate.passed,
         }
 
 
@@ -99,7 +99,12 @@ class RTHSSession:
     # -- analysis before anything moves ------------------------------------------------------
     def gate(self) -> GateResult:
         """The pre-run stability verdict (sampled-loop poles on the table's linear model)."""
-        return stability_gate(self.setup, self.plant_model(), self.backend.io_delay)
+        return stability_gate(
+            self.setup,
+            self.plant_model(),
+            self.backend.io_delay,
+            self.config.run.safety.gate_growth_per_s,
+        )
 
     def plant_model(self):
         """Small-signal model of the physical side: commands → [wrench (loop coordinates),
@@ -158,7 +163,7 @@ class RTHSSession:
         if duration_s is not None:
             settings = settings.model_copy(update={"duration_s": float(duration_s)})
         gate = self.gate()
-        if not gate.stable and not force:
+        if not gate.passed and not force:
             raise StabilityError(gate.reason(), hint="compensate the table, or --force to override")
         fs = self.setup.fs
         n_up = max(1, round(settings.ramp_up_s * fs))
@@ -189,8 +194,15 @@ class RTHSSession:
             overwrite=overwrite,
         ) as rec:
             rec.event(0.0, "start", "paced" if paced else "offline")
-            if not gate.stable:
+            if not gate.passed:
                 rec.event(0.0, "gate_overridden", gate.reason())
+            elif not gate.stable:
+                rec.event(
+                    0.0,
+                    "gate_warning",
+                    f"marginal: predicted growth {gate.growth_per_s:.3f}/s at "
+                    f"{gate.critical_hz:.2f} Hz, within the gate's {gate.growth_limit:g}/s",
+                )
             backend = backend_wrapper(self.backend) if backend_wrapper else self.backend
             if paced:
                 outcome = run_paced(
