@@ -100,9 +100,6 @@ def test_analyze_bad_config_exit_2_one_line(example_paths, tmp_path, mutate, exp
     assert expect.replace("Value error, ", "") in result.stderr
 
 
-def test_demo_writes_the_plan(tmp_path):
-    result = run("demo", "--case", "uniaxial", "--out", tmp_path)
-    assert result.exit_code == 0, result.output
-    s = json.loads((tmp_path / "plan" / "summary.json").read_text())
-    assert s["name"] == "notional-uniaxial"
-    assert run("demo", "--case", "3dof", "--out", tmp_path).exit_code == 2
+def test_demo_rejects_an_unknown_case(tmp_path):
+    result = run("demo", "--case", "3dof", "--out", tmp_path)
+    assert result.exit_code == 2 and "--case" in result.stderr

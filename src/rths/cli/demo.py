@@ -1,4 +1,10 @@
-"""``rths demo``: the RTHS procedure on the built-in virtual lab, end to end."""
+"""``rths demo``: the RTHS procedure on the built-in virtual lab, end to end.
+
+plan (coupled vs TPHS vs Darby) → compensate (identify, fit, design, verify, iterate) →
+stability (σ_max(ΔT0), delay margin, sampled-loop poles) → run (the RTHS test, recorded)
+→ compare and report (full-system reference, TPHS, Darby), all into one folder with an
+``index.html`` on top.
+"""
 
 from __future__ import annotations
 
@@ -9,7 +15,7 @@ import typer
 
 from rths.cli._common import ensure_out_dir, user_errors
 
-__all__ = ["bundled_example", "register"]
+__all__ = ["bundled_example", "register", "run_demo"]
 
 CASES = {"6dof": "notional_6dof.toml", "uniaxial": "notional_uniaxial.toml"}
 
@@ -23,26 +29,178 @@ def bundled_example(case: str) -> Path:
     return Path(str(resources.files("rths") / "examples" / CASES[case]))
 
 
+def run_demo(
+    config: Path,
+    out: Path,
+    *,
+    duration_s: float | None = None,
+    compensation_duration_s: float | None = None,
+    say=print,
+    progress: bool = True,
+) -> dict:
+    """The whole procedure on ``config``; returns the top-level summary (also written)."""
+    import numpy as np
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from rths.cli.compensate import _plots as compensation_plots
+    from rths.cli.stability import _plot as stability_plot
+    from rths.io.config import load_config
+    from rths.io.jsonfile import write_json
+    from rths.lab.compensation_run import lab_for_test, run_compensation
+    from rths.lab.loop_check import loop_check
+    from rths.lab.virtual import virtual_lab_from_config
+    from rths.report.html import write_index
+    from rths.report.planning import planning_report
+    from rths.report.run_report import write_run_report
+    from rths.rtloop.session import RTHSSession
+
+    out = ensure_out_dir(out)
+    cfg = load_config(config)
+    steps = ["plan", "compensate", "stability", "run", "report"]
+    bar = Progress(
+        TextColumn("{task.description:<28}"), BarColumn(), TimeElapsedColumn(),
+        console=Console(stderr=True), transient=True, disable=not progress,
+    )  # fmt: skip
+    summary: dict = {"config": str(config), "name": cfg.name}
+    with bar:
+        task = bar.add_task("1/5 plan", total=len(steps))
+        plan = planning_report(config, out / "plan")
+        summary["plan"] = {
+            k: plan[k]
+            for k in ("coupled_modes_hz", "darby_error_db_at_modes", "tphs_vs_coupled_max_rel_err")
+        }
+        say(
+            f"plan: coupled modes {', '.join(f'{f:.2f}' for f in plan['coupled_modes_hz'])} Hz;"
+            f" Darby off by {', '.join(f'{e:+.1f}' for e in plan['darby_error_db_at_modes'])}"
+            " dB there"
+        )
+        bar.update(task, advance=1, description="2/5 compensate the table")
+        lab_cfg, system = lab_for_test(cfg, f"{config}: lab")
+        c = cfg.compensation
+        backend = virtual_lab_from_config(lab_cfg, system, payload=True)
+        with backend:
+            comp_run = run_compensation(
+                backend,
+                system=system,
+                geometry=backend.geometry,
+                interface_height=lab_cfg.fixture.interface_height,
+                drive="hybrid" if c.hybrid else "flat",
+                iterations=c.iterations,
+                duration=compensation_duration_s or c.duration_s,
+                order=c.order,
+                cutoff_hz=c.cutoff_hz,
+                feedback_gain=c.feedback_gain,
+                hf_limit_db=c.hf_limit_db,
+                rng=np.random.default_rng(lab_cfg.seed),
+            )
+        comp_dir = ensure_out_dir(out / "compensate")
+        comp_run.compensator.save(comp_dir / "compensator.json")
+        comp_summary = comp_run.summary()
+        comp_plots = compensation_plots(comp_run, comp_dir)
+        write_json(comp_summary, comp_dir / "compensation.json")
+        summary["compensate"] = {
+            n: {k: m[k] for k in ("max_mag_err_db", "delay_ms", "hf_gain_db",
+                                  "uncompensated_max_mag_err_db", "uncompensated_delay_ms")}
+            for n, m in comp_summary["actuators"].items()
+        }  # fmt: skip
+        worst = max(comp_summary["actuators"].values(), key=lambda m: m["max_mag_err_db"])
+        say(
+            f"compensate: {comp_run.iterations} iteration(s); worst actuator "
+            f"{worst['max_mag_err_db']:.2f} dB / {worst['delay_ms']:+.2f} ms (was "
+            f"{worst['uncompensated_max_mag_err_db']:.1f} dB / "
+            f"{worst['uncompensated_delay_ms']:.1f} ms)"
+        )
+        bar.update(task, advance=1, description="3/5 stability")
+        stab_dir = ensure_out_dir(out / "stability")
+        stab, freq, curves = loop_check(
+            backend, system, lab_cfg.fixture.interface_height, comp_run.compensator
+        )
+        stab_png = stability_plot(freq, curves, stab_dir)
+        write_json(stab, stab_dir / "stability.json")
+        summary["stability"] = stab
+        bar.update(task, advance=1, description="4/5 RTHS run")
+        session = RTHSSession(cfg, compensator=comp_run.compensator)
+        gate = session.gate()
+        margin = stab.get("delay_margin", {}).get("delay_margin_ms", float("nan"))
+        say(
+            f"stability: delay margin {margin:.2f} ms;"
+            f" sampled loop spectral radius {gate.spectral_radius:.5f}"
+            f" ({'stable' if gate.stable else 'marginal' if gate.passed else 'unstable'})"
+        )
+        run_dir = ensure_out_dir(out / "run")
+        result = session.run(run_dir / "run.h5", duration_s=duration_s, overwrite=True)
+        bar.update(task, advance=1, description="5/5 compare and report")
+        run_summary = write_run_report(session, result, run_dir)
+        summary["run"] = {
+            k: run_summary.get(k)
+            for k in ("aborted", "abort_reason", "resonances", "rms_err_db", "record", "gate")
+        }
+        bar.update(task, advance=1)
+    # ---- top-level page
+    facts = [("config", str(config)), ("coupling", system.coupling)]
+    facts += [("RTHS run", "aborted: " + str(result.outcome.abort_reason)
+               if result.outcome.aborted else "finished")]  # fmt: skip
+    if "rms_err_db" in run_summary:
+        facts.append(("RMS error vs full-system test, band (dB)", run_summary["rms_err_db"]))
+    tables = [
+        (
+            "Resonances: RTHS and Darby against the full-system reference test",
+            ["mode", "f ref (Hz)", "f RTHS (Hz)", "RTHS error (dB)", "Darby error (dB)"],
+            [[r["shape"], r["f_ref_hz"], r["f_rths_hz"], r["err_db"], r["darby_err_db"]]
+             for r in run_summary.get("resonances", [])],
+        ),
+        (
+            "Transfer-system tracking over 0–20 Hz, compensated (uncompensated)",
+            ["actuator", "max |mag err| (dB)", "delay (ms)", "|C| to Nyquist (dB)"],
+            [[n, f"{m['max_mag_err_db']:.2f} ({m['uncompensated_max_mag_err_db']:.1f})",
+              f"{m['delay_ms']:+.2f} ({m['uncompensated_delay_ms']:.1f})", m["hf_gain_db"]]
+             for n, m in summary["compensate"].items()],
+        ),
+    ]  # fmt: skip
+    rel = lambda p: str(Path(p).relative_to(out))  # noqa: E731
+    figures = [("Run: ground-force PSD", "run/ground_force_psd.png")]
+    figures = [f for f in figures if (out / f[1]).exists()]
+    figures += [
+        ("Plan: coupled vs TPHS vs Darby", "plan/ground_force_psd.png"),
+        ("Plan: sensitivity to transfer delay", "plan/delay_sensitivity.png"),
+        *[(f"Compensation: {Path(p).stem.replace('_', ' ')}", rel(p)) for p in comp_plots],
+        ("Stability: σ_max(ΔT0)", rel(stab_png)),
+        ("Run: overview", "run/overview.png"),
+    ]
+    if (out / "run" / "tracking.png").exists():
+        figures.append(("Run: tracking", "run/tracking.png"))
+    verdict = (
+        ("RTHS run aborted: " + str(result.outcome.abort_reason), False)
+        if result.outcome.aborted
+        else ("RTHS run finished; see the resonance table", True)
+    )
+    write_index(out, f"rths demo — {cfg.name}", facts, tables, figures, verdict)
+    write_json(summary, out / "summary.json")
+    return summary
+
+
 @user_errors
 def demo_command(
     case: str = typer.Option("6dof", "--case", help="Bundled example: 6dof or uniaxial."),
     out: Path = typer.Option(Path("rths-demo"), "--out", help="Output folder."),
+    duration: float = typer.Option(
+        None, "--duration", help="RTHS excitation time (s); default the example's [run]."
+    ),
 ) -> None:
-    """Run the procedure on a bundled example: plan (coupled vs TPHS vs Darby, f_E, delay
-    sensitivity) and write the figures and summary."""
-    from rich.progress import Progress
-
-    from rths.cli.analyze import print_plan_summary
-    from rths.report.planning import planning_report
-
+    """Run the whole procedure on the virtual lab: plan, compensate, check stability, run
+    the RTHS test and compare it with the full-system reference; writes OUT/index.html."""
     config = bundled_example(case)
-    out = ensure_out_dir(out)
-    with Progress(transient=True) as progress:
-        task = progress.add_task(f"planning {case}", total=1)
-        summary = planning_report(config, out / "plan")
-        progress.advance(task)
-    print_plan_summary(summary)
-    typer.echo(f"demo results in {out}/ (plan/summary.json, plan/*.png)")
+    summary = run_demo(config, out, duration_s=duration, say=typer.echo)
+    run = summary["run"]
+    for r in run.get("resonances") or []:
+        typer.echo(
+            f"  {r['shape']:>22}: ref {r['f_ref_hz']:.3f} Hz, RTHS {r['f_rths_hz']:.3f} Hz, "
+            f"{r['err_db']:+.2f} dB (Darby {r['darby_err_db']:+.1f} dB)"
+        )
+    if run.get("rms_err_db") is not None:
+        typer.echo(f"  RMS error over the band: {run['rms_err_db']:.2f} dB")
+    typer.echo(f"report: {Path(out) / 'index.html'}")
 
 
 def register(app: typer.Typer) -> None:

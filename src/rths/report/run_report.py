@@ -10,6 +10,10 @@ models, scaled by the drive's measured PSD.
 All PSDs are one-sided Welch estimates (Hann, 50 % overlap) of the *total lateral* ground
 force under the support isolators (the sum of the exciter-direction components), in N²/Hz,
 over the steady window: from ``settle_s`` after the ramp-up to the start of the ramp-down.
+Resonance frequencies and levels are read from the H1 transmissibility (ground force per
+stage displacement) times the drive's nominal PSD — the PSD the drive would give, without the Welch
+noise that moves the peak of a broad resonance on a raw spectrum; the RMS error over the
+band uses the raw PSDs.
 """
 
 from __future__ import annotations
@@ -20,11 +24,12 @@ from pathlib import Path
 import numpy as np
 
 from rths.analysis.modes import plane_modes
-from rths.analysis.planning import lateral_sum
+from rths.analysis.planning import blwn_psd, lateral_sum
 from rths.analysis.substructuring import darby, tphs
 from rths.errors import DataError
 from rths.io.records import RunRecord, read_run
 from rths.models.substructures import coupled_ground_force, substructure_frfs
+from rths.signals.frf import estimate_frf
 from rths.signals.spectral import auto_psd
 
 __all__ = ["RunComparison", "compare_run", "peak_near"]
@@ -35,8 +40,10 @@ def _db(x):
 
 
 def peak_near(freq: np.ndarray, psd: np.ndarray, f0: float, rel: float = 0.05):
-    """Peak ``(f, value)`` of ``psd`` within ``f0·(1 ± rel)``, refined by a parabola in dB."""
-    sel = np.flatnonzero((freq >= f0 * (1 - rel)) & (freq <= f0 * (1 + rel)))
+    """Peak ``(f, value)`` of ``psd`` within ``f0·(1 ± rel)`` (at least ±1.5 lines), refined
+    by a parabola in dB."""
+    half = max(rel * f0, 1.5 * (freq[1] - freq[0]))  # at least the nearest lines
+    sel = np.flatnonzero((freq >= f0 - half) & (freq <= f0 + half))
     if sel.size == 0:
         raise DataError(f"no spectral lines near {f0:.3f} Hz (resolution too coarse)")
     i = sel[np.argmax(psd[sel])]
@@ -191,11 +198,19 @@ def compare_run(
     ft = substructure_frfs(system, f, coords)
     p_test = np.abs((S_g @ tphs(ft.P, ft.N, ft.Pi, ft.O).output)[:, 0, 0]) ** 2 * p_drive
     lo, hi = system.band_hz
+    # resonances from the transmissibility (ground force per stage displacement, H1): the
+    # drive is the same for both, so peak ratios equal PSD ratios, without the Welch noise
+    # that makes the peak of a broad resonance wander on a raw PSD
+    est = estimate_frf(stage[sl], np.column_stack([g_rths, g_ref]), fs, nperseg=nperseg)
+    ex = system.exciter
+    smooth_drive = blwn_psd(f, ex.rms, ex.cutoff_hz, ex.order)
+    t_rths = np.abs(est.H[:, 0, 0]) ** 2 * smooth_drive
+    t_ref = np.abs(est.H[:, 1, 0]) ** 2 * smooth_drive
     resonances = []
     for m in plane_modes(system, hi):
-        f_ref, v_ref = peak_near(f, p_ref, m.freq_hz)
-        f_rt, v_rt = peak_near(f, p_rths, f_ref, rel=0.08)
-        f_tc, v_tc = peak_near(f, p_test, f_rt, rel=0.03)
+        f_ref, v_ref = peak_near(f, t_ref, m.freq_hz)
+        f_rt, v_rt = peak_near(f, t_rths, f_ref, rel=0.08)
+        f_tc, v_tc = peak_near(f, p_test / p_drive * smooth_drive, f_rt, rel=0.03)
         k = int(np.argmin(np.abs(f - f_ref)))
         resonances.append(
             {
