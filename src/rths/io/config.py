@@ -14,10 +14,10 @@ import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, model_validator
 
 from rths.errors import ConfigError
-from rths.units import parse_quantity
+from rths.io.quantities import Damping, Density, Inertia, Length, Mass, Stiffness, StrictModel
 
 __all__ = [
     "AnalysisConfig",
@@ -35,32 +35,11 @@ __all__ = [
 ]
 
 
-def _quantity(dimension: str):
-    def convert(value: Any) -> float:
-        try:
-            return parse_quantity(value, dimension)
-        except ConfigError as exc:
-            raise ValueError(exc.message + (f" ({exc.hint})" if exc.hint else "")) from None
-
-    return BeforeValidator(convert)
-
-
-Length = Annotated[float, _quantity("length")]
-Mass = Annotated[float, _quantity("mass")]
-Stiffness = Annotated[float, _quantity("stiffness")]
-Damping = Annotated[float, _quantity("damping")]
-Density = Annotated[float, _quantity("density")]
-Inertia = Annotated[float, _quantity("inertia")]
-
 PositiveLength = Annotated[Length, Field(gt=0)]
 PositiveMass = Annotated[Mass, Field(gt=0)]
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class IsolatorConfig(_Strict):
+class IsolatorConfig(StrictModel):
     """Four (or n) isolators: either a rectangular ``spacing`` or explicit ``points``."""
 
     spacing: tuple[PositiveLength, PositiveLength] | None = Field(
@@ -107,7 +86,7 @@ class IsolatorConfig(_Strict):
         return [list(r) for r in value] if isinstance(value[0], list) else [list(value)] * n
 
 
-class ExciterConfig(_Strict):
+class ExciterConfig(StrictModel):
     """The equipment's internal exciter (a moving stage driven by band-limited noise)."""
 
     stage_mass: PositiveMass
@@ -118,7 +97,7 @@ class ExciterConfig(_Strict):
     rms: PositiveLength = Field(description="RMS of the stage displacement.")
 
 
-class EquipmentConfig(_Strict):
+class EquipmentConfig(StrictModel):
     """The physical substructure: a rigid body on isolators standing on the force sensors."""
 
     mass: PositiveMass
@@ -143,7 +122,7 @@ class EquipmentConfig(_Strict):
         return self
 
 
-class SupportConfig(_Strict):
+class SupportConfig(StrictModel):
     """The numerical substructure: steel plates joined by threaded rods, on isolators."""
 
     density: Annotated[Density, Field(gt=0)] = 7850.0
@@ -159,7 +138,7 @@ class SupportConfig(_Strict):
     isolators: IsolatorConfig
 
 
-class TestSettings(_Strict):
+class TestSettings(StrictModel):
     """How the two substructures are coupled and sampled."""
 
     coupling: Literal["6dof", "lateral"] = "6dof"
@@ -176,16 +155,18 @@ class TestSettings(_Strict):
         return self
 
 
-class AnalysisConfig(_Strict):
+class AnalysisConfig(StrictModel):
     """Frequency-domain planning settings."""
 
     f_max_hz: float = Field(default=30.0, gt=0)
     n_freq: int = Field(default=3000, ge=16)
     tolerance_db: float = Field(default=1.0, gt=0)
-    delays_ms: list[Annotated[float, Field(ge=0)]] = [0.0, 5.0, 10.0, 20.0]
+    delays_ms: list[Annotated[float, Field(ge=0)]] = Field(
+        default_factory=lambda: [0.0, 5.0, 10.0, 20.0]
+    )
 
 
-class CompensationConfig(_Strict):
+class CompensationConfig(StrictModel):
     """Defaults of ``rths compensate`` (each can be overridden on the command line)."""
 
     hf_limit_db: float = Field(
@@ -201,7 +182,7 @@ class CompensationConfig(_Strict):
     )
 
 
-class SafetyConfig(_Strict):
+class SafetyConfig(StrictModel):
     """Limits and detectors that live inside the loop (every abort ramps to neutral)."""
 
     stroke_fraction: float = Field(
@@ -237,7 +218,7 @@ class SafetyConfig(_Strict):
     )
 
 
-class RunConfig(_Strict):
+class RunConfig(StrictModel):
     """How the RTHS test runs."""
 
     duration_s: float = Field(default=300.0, gt=0, description="Excitation time (s).")
@@ -251,7 +232,7 @@ class RunConfig(_Strict):
     safety: SafetyConfig = SafetyConfig()
 
 
-class TestConfig(_Strict):
+class TestConfig(StrictModel):
     """A whole test configuration file."""
 
     name: str

@@ -26,10 +26,21 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, model_validator
 
 from rths.errors import ConfigError
-from rths.units import parse_quantity
+from rths.io.quantities import (
+    Area,
+    Damping,
+    Density,
+    Force,
+    Length,
+    Mass,
+    Pressure,
+    StrictModel,
+    Time,
+    Volume,
+)
 
 __all__ = [
     "DEFAULT_ACTUATOR_OVERRIDES",
@@ -47,36 +58,12 @@ __all__ = [
 ]
 
 
-def _quantity(dimension: str):
-    def convert(value: Any) -> float:
-        try:
-            return parse_quantity(value, dimension)
-        except ConfigError as exc:
-            raise ValueError(exc.message + (f" ({exc.hint})" if exc.hint else "")) from None
-
-    return BeforeValidator(convert)
-
-
-Length = Annotated[float, _quantity("length")]
-Mass = Annotated[float, _quantity("mass")]
-Force = Annotated[float, _quantity("force")]
-Damping = Annotated[float, _quantity("damping")]
-Pressure = Annotated[float, _quantity("pressure")]
-Area = Annotated[float, _quantity("area")]
-Volume = Annotated[float, _quantity("volume")]
-Density = Annotated[float, _quantity("density")]
-Time = Annotated[float, _quantity("time")]
-
 _GPM = 3.785411784e-3 / 60.0
 _PSI = 6894.757293168361
 _IN = 0.0254
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class PlatenConfig(_Strict):
+class PlatenConfig(StrictModel):
     """The table's platen (a homogeneous box for its inertia)."""
 
     mass: Annotated[Mass, Field(gt=0)] = 90.0
@@ -93,7 +80,7 @@ class PlatenConfig(_Strict):
     )
 
 
-class FixtureConfig(_Strict):
+class FixtureConfig(StrictModel):
     """Adapter plate and force sensors rigidly bolted to the platen under the equipment."""
 
     plate: tuple[
@@ -110,7 +97,7 @@ class FixtureConfig(_Strict):
     )
 
 
-class KinematicsConfig(_Strict):
+class KinematicsConfig(StrictModel):
     """Actuator layout: pins of [Table 4.1] and our base points (see ``shorewestern_geometry``)."""
 
     horizontal_length: Annotated[Length, Field(gt=0)] = 60 * _IN
@@ -127,7 +114,7 @@ class KinematicsConfig(_Strict):
         return self
 
 
-class HydraulicsConfig(_Strict):
+class HydraulicsConfig(StrictModel):
     """Servo valve, cylinder and inner PID (all actuators; override per actuator)."""
 
     rated_flow_gpm: float = Field(default=1.0, gt=0, description="Valve rated flow, US gpm.")
@@ -165,7 +152,7 @@ class HydraulicsConfig(_Strict):
         return self.rated_flow_gpm * _GPM
 
 
-class ActuatorOverride(_Strict):
+class ActuatorOverride(StrictModel):
     """Per-actuator overrides: geometry and any hydraulics field."""
 
     pin: tuple[Length, Length, Length] | None = None
@@ -174,7 +161,7 @@ class ActuatorOverride(_Strict):
     hydraulics: dict[str, Any] = Field(default_factory=dict)
 
 
-class LinearActuatorConfig(_Strict):
+class LinearActuatorConfig(StrictModel):
     """A linear actuator model: ``num/den`` in s (highest power first) and a delay."""
 
     num: list[float]
@@ -182,7 +169,7 @@ class LinearActuatorConfig(_Strict):
     delay: Annotated[Time, Field(ge=0)] = 0.0
 
 
-class ConverterConfig(_Strict):
+class ConverterConfig(StrictModel):
     """An A/D or D/A converter: full-scale range (±), resolution, white noise floor (RMS)."""
 
     bits: int = Field(default=16, ge=8, le=32)
@@ -190,7 +177,7 @@ class ConverterConfig(_Strict):
     noise: float = Field(default=0.0, ge=0, description="RMS noise in the channel's SI unit")
 
 
-class ConvertersConfig(_Strict):
+class ConvertersConfig(StrictModel):
     """Converters of the LVDT and force channels and of the command outputs."""
 
     lvdt: ConverterConfig = ConverterConfig(range=4 * _IN, noise=2e-4 * _IN)
@@ -198,7 +185,7 @@ class ConvertersConfig(_Strict):
     command: ConverterConfig = ConverterConfig(range=4 * _IN)
 
 
-class IdentificationConfig(_Strict):
+class IdentificationConfig(StrictModel):
     """Defaults of the transfer-system identification (uncorrelated BLWN on all actuators)."""
 
     rms: Annotated[Length, Field(gt=0)] = 0.02 * _IN
@@ -214,7 +201,7 @@ class IdentificationConfig(_Strict):
 DEFAULT_ACTUATOR_OVERRIDES: dict[str, dict[str, Any]] = {"Y1": {"hydraulics": {"kdp": 5e-8}}}
 
 
-class LabConfig(_Strict):
+class LabConfig(StrictModel):
     """The ``[lab]`` section: which backend and, for the virtual lab, the simulated rig.
 
     ``actuators`` overrides are merged over :data:`DEFAULT_ACTUATOR_OVERRIDES` (for the

@@ -201,11 +201,9 @@ def cascade(first: Compensator, second: Compensator) -> Compensator:
 
 def pose_shift(height: float) -> np.ndarray:
     """Γ (6×6): platen-origin pose from the pose of a point ``height`` above it (m)."""
-    r = np.array([0.0, 0.0, -float(height)])  # platen origin relative to the interface point
-    rx = np.array([[0, -r[2], r[1]], [r[2], 0, -r[0]], [-r[1], r[0], 0]])
-    G = np.eye(6)
-    G[:3, 3:] = -rx  # t + θ × r = t − r × θ
-    return G
+    from rths.models.substructures import pose_shift as shift
+
+    return shift(np.zeros(3), np.array([0.0, 0.0, float(height)]))
 
 
 def hybrid_drive_psd(
