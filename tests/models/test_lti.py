@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.linalg
 import scipy.signal
 
 from rths.errors import ModelError
@@ -151,3 +152,23 @@ def test_python_control_round_trip():
     np.testing.assert_allclose(sys.frequency_response(f), ref.reshape(2, 2, 1), rtol=1e-10)
     back = StateSpace.from_control(control.ss(csys))
     np.testing.assert_allclose(back.frequency_response(f), sys.frequency_response(f), rtol=1e-10)
+
+
+def test_badly_scaled_and_near_defective_models_stay_exact():
+    """States in wildly different units (Pa beside m) and a near-defective block: the
+    response must still match a dense solve per frequency."""
+    rng = np.random.default_rng(7)
+    base = random_stable(rng, 6, 2, 2)
+    S = np.diag(10.0 ** np.array([-6, -3, 0, 3, 6, 9]))
+    A = S @ base.A @ np.linalg.inv(S)
+    # a near-defective 2×2 block (two equal poles, tiny coupling) appended
+    J = np.array([[-2.0, 1.0], [1e-14, -2.0]])
+    A = scipy.linalg.block_diag(A, J)
+    B = np.vstack([S @ base.B, rng.standard_normal((2, 2))])
+    C = np.hstack([base.C @ np.linalg.inv(S), rng.standard_normal((2, 2))])
+    sys = StateSpace(A, B, C, np.zeros((2, 2)))
+    f = np.array([0.0, 0.05, 0.7, 3.0, 40.0])
+    H = sys.frequency_response(f)
+    for k, fk in enumerate(f):
+        ref = C @ np.linalg.solve(2j * np.pi * fk * np.eye(8) - A, B)
+        np.testing.assert_allclose(H[k], ref, rtol=1e-8, atol=1e-10 * np.abs(ref).max())

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 import scipy.signal
+from numba import njit
 
 from rths.errors import ModelError
 
@@ -81,13 +82,19 @@ def frequency_response(
     """Evaluate ``C (pI − A)⁻¹ B + D`` at every complex point ``p``, batched.
 
     Uses the eigendecomposition of ``A`` (O(n_freq·n) per input/output pair) when it is well
-    conditioned, otherwise a stacked linear solve. Returns ``(n_points, n_out, n_in)``.
+    conditioned, otherwise one Hessenberg reduction and an O(n²) solve per point (compiled).
+    Returns ``(n_points, n_out, n_in)``.
     """
     points = np.asarray(points, dtype=complex).ravel()
     n = A.shape[0]
     n_out, n_in = D.shape
     if n == 0:
         return np.broadcast_to(D.astype(complex), (points.size, n_out, n_in)).copy()
+    # diagonal balancing (a similarity: the response is unchanged) evens out badly scaled
+    # states, e.g. pressures in Pa beside displacements in m
+    A, (scale, _) = scipy.linalg.matrix_balance(A, permute=False, separate=True)
+    B = B / scale[:, None]
+    C = C * scale[None, :]
     lam, V = np.linalg.eig(A)
     cond = np.linalg.cond(V) if np.all(np.isfinite(V)) else np.inf
     if cond < 1e6:
@@ -96,16 +103,60 @@ def frequency_response(
         resolvent = 1.0 / (points[:, None] - lam[None, :])  # (nf, n)
         H = np.einsum("on,fn,ni->foi", CV, resolvent, VB, optimize=True)
     else:
-        # Hessenberg-free fallback: stacked solves (memory n_freq·n²).
-        eye = np.eye(n)
+        # ill-conditioned eigenvectors (near-defective A): reduce A once to upper Hessenberg
+        # form, A = Q Hs Qᵀ, then solve (pI − Hs) X = Qᵀ B per point in O(n²) (compiled)
+        Hs, Q = scipy.linalg.hessenberg(A, calc_q=True)
+        Bt = np.ascontiguousarray((Q.T @ B).astype(complex))
+        Ct = np.ascontiguousarray((C @ Q).astype(complex))
         H = np.empty((points.size, n_out, n_in), dtype=complex)
-        chunk = max(1, int(2e7 // max(n * n, 1)))
-        for start in range(0, points.size, chunk):
-            p = points[start : start + chunk]
-            M = p[:, None, None] * eye - A
-            X = np.linalg.solve(M, np.broadcast_to(B, (p.size, *B.shape)))
-            H[start : start + chunk] = C @ X
+        _hessenberg_response(np.ascontiguousarray(Hs.astype(complex)), Bt, Ct, points, H)
     return H + D
+
+
+@njit(cache=True)
+def _hessenberg_response(Hs, B, C, points, out):  # pragma: no cover - compiled
+    """``out[k] = C (p_k I − Hs)⁻¹ B`` for upper-Hessenberg ``Hs``: Gaussian elimination
+    with partial pivoting between adjacent rows (the only sub-diagonal entries)."""
+    n = Hs.shape[0]
+    m = B.shape[1]
+    M = np.empty((n, n), np.complex128)
+    X = np.empty((n, m), np.complex128)
+    for k in range(points.shape[0]):
+        p = points[k]
+        for i in range(n):
+            for j in range(n):
+                M[i, j] = -Hs[i, j]
+            M[i, i] += p
+            for j in range(m):
+                X[i, j] = B[i, j]
+        for i in range(n - 1):
+            if abs(M[i + 1, i]) > abs(M[i, i]):
+                for j in range(i, n):
+                    t = M[i, j]
+                    M[i, j] = M[i + 1, j]
+                    M[i + 1, j] = t
+                for j in range(m):
+                    t = X[i, j]
+                    X[i, j] = X[i + 1, j]
+                    X[i + 1, j] = t
+            if M[i + 1, i] != 0:
+                f = M[i + 1, i] / M[i, i]
+                for j in range(i + 1, n):
+                    M[i + 1, j] -= f * M[i, j]
+                for j in range(m):
+                    X[i + 1, j] -= f * X[i, j]
+        for j in range(m):
+            for i in range(n - 1, -1, -1):
+                acc = X[i, j]
+                for q in range(i + 1, n):
+                    acc -= M[i, q] * X[q, j]
+                X[i, j] = acc / M[i, i]
+        for a in range(C.shape[0]):
+            for j in range(m):
+                acc = 0j
+                for i in range(n):
+                    acc += C[a, i] * X[i, j]
+                out[k, a, j] = acc
 
 
 @dataclass(frozen=True, eq=False)
