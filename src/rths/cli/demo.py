@@ -193,6 +193,11 @@ def demo_command(
     config = bundled_example(case)
     summary = run_demo(config, out, duration_s=duration, say=typer.echo)
     run = summary["run"]
+    if run.get("aborted"):
+        typer.echo(
+            f"RTHS run aborted: {run.get('abort_reason')} (logged; the table ramped to "
+            "neutral). The compensation of this case is not accurate enough for its loop."
+        )
     for r in run.get("resonances") or []:
         typer.echo(
             f"  {r['shape']:>22}: ref {r['f_ref_hz']:.3f} Hz, RTHS {r['f_rths_hz']:.3f} Hz, "
