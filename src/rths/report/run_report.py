@@ -70,9 +70,12 @@ class RunComparison:
         (equal to ``psd_tphs`` for the 6-DOF table, lateral only for the uniaxial one)
     resonances : list of dict ``{"shape", "f_model_hz", "f_ref_hz", "f_rths_hz",
         "f_err_pct", "err_db", "darby_err_db", "tphs_err_db", "f_coupling_pred_hz",
-        "err_vs_coupling_pred_db"}``; the last two compare the run with what its own
+        "err_vs_coupling_pred_db", "pred_with_measured_ahat_err_db"}``; the
+        ``coupling_pred`` entries compare the run with what its own
         coupling predicts, which isolates the transfer system's error from the error of
-        coupling fewer directions
+        coupling fewer directions; ``pred_with_measured_ahat_err_db`` is the TPHS
+        prediction with the transfer system measured in the run (from ``xd``/``lvdt``), so
+        when it matches ``err_db`` the run's error is the tracking's
     rms_err_db : RMS over the band of ``10 log10(psd_rths / psd_reference)``
     band_hz : the band of ``rms_err_db``
     window_s : (start, end) of the analysed window
@@ -135,6 +138,37 @@ def _tracking(record: RunRecord, actuators, sl: slice, fs: float) -> dict:
                 "peak_err_pct": float(100 * np.max(np.abs(xm - xt)) / np.max(np.abs(xt))),
             }
     return out
+
+
+def in_loop_transfer(record: RunRecord, setup, sl: slice, nperseg: int):
+    """The transfer system as the run saw it, ``(freq, Â_pose)``.
+
+    Per actuator the SISO H1 of measured over desired displacement (the desired motions of
+    a test are correlated, so a MIMO estimate is ill-posed; the table's actuators are
+    uncoupled, methods.md §4), mapped to the loop's pose coordinates through the
+    kinematics: ``Â_pose = M⁻¹ diag(Â_act) M`` with ``M = J G_q``.
+    """
+    fs = record.fs
+    n_act = setup.n_act
+    diag = None
+    for i, a in enumerate(setup.actuators):
+        xd = record.channel(f"xd_{a}")[sl]
+        xm = record.channel(f"lvdt_{a}")[sl]
+        if np.std(xd) <= 1e-12 * max(np.std(xm), 1e-300):
+            h = None  # not driven in this test (e.g. Y1 of an x excitation)
+        else:
+            est = estimate_frf(xd, xm[:, None], fs, nperseg=nperseg)
+            h = est.H[:, 0, 0]
+            freq = est.freq
+        if diag is None and h is not None:
+            diag = np.ones((h.size, n_act), complex)
+        if h is not None:
+            diag[:, i] = h
+    M = setup.J @ setup.Gq  # (n_act, r) pose → actuator lengths
+    A_act = np.zeros((freq.size, n_act, n_act), complex)
+    A_act[:, np.arange(n_act), np.arange(n_act)] = diag
+    Mp = np.linalg.pinv(M)
+    return freq, Mp @ A_act @ M
 
 
 def compare_run(
@@ -229,6 +263,19 @@ def compare_run(
     band = (f >= lo) & (f <= hi)
     rms = float(np.sqrt(np.mean((_db(p_rths[band]) - _db(p_ref[band])) ** 2)))
     tracking = _tracking(record, session.setup.actuators, sl, fs)
+    # what the models predict with the transfer system the run actually had: if this
+    # matches the run, its errors come from the tracking, not from the loop or the models
+    try:
+        fa, A_pose = in_loop_transfer(record, session.setup, sl, nperseg)
+        fm = substructure_frfs(system, fa, coords)
+        pred = tphs(fm.P, fm.N, fm.Pi, fm.O, A_hat=A_pose).output
+        p_meas = np.abs((S_g @ pred)[:, 0, 0]) ** 2 * smooth_drive
+        for r in resonances:
+            _, v = peak_near(fa, p_meas, r["f_ref_hz"], rel=0.08)
+            _, v_ref = peak_near(f, t_ref, r["f_ref_hz"])
+            r["pred_with_measured_ahat_err_db"] = float(_db(v) - _db(v_ref))
+    except DataError:
+        pass
     return RunComparison(
         f, p_rths, p_ref, p_tphs, p_darby, p_cpl, p_test, resonances, rms, (lo, hi),
         (i0 / fs, i1 / fs), nperseg, tracking,
@@ -280,6 +327,7 @@ def write_run_report(session, result, out: str | Path, *, extra: dict | None = N
                     "f error (%)",
                     "RTHS error (dB)",
                     "Darby error (dB)",
+                    "TPHS with the run's Â (dB)",
                 ],
                 [
                     [
@@ -289,6 +337,7 @@ def write_run_report(session, result, out: str | Path, *, extra: dict | None = N
                         r["f_err_pct"],
                         r["err_db"],
                         r["darby_err_db"],
+                        r.get("pred_with_measured_ahat_err_db", ""),
                     ]
                     for r in c.resonances
                 ],
