@@ -122,6 +122,8 @@ def run_demo(
         bar.update(task, advance=1, description="4/5 RTHS run")
         session = RTHSSession(cfg, compensator=comp_run.compensator)
         gate = session.gate()
+        stab["run_gate"] = gate.summary()
+        write_json(stab, stab_dir / "stability.json")
         margin = stab.get("delay_margin", {}).get("delay_margin_ms", float("nan"))
         say(
             f"stability: delay margin {margin:.2f} ms;"

@@ -7,8 +7,10 @@ table, feedforward only and feedforward + feedback, with the 0 dB robust-stabili
 frequency; the sampled-loop poles verdict and margin). Without ``--compensator`` the
 uncompensated table comes from linearising the configured virtual table
 (:meth:`rths.lab.virtual.VirtualLab.linearize`) with its I/O delay and hold (details in
-:mod:`rths.lab.loop_check`). Exit code 2 with one line when the compensated sampled loop is
-predicted unstable.
+:mod:`rths.lab.loop_check`). ``run_gate`` holds the verdict of the pre-run gate of
+``rths run`` (sampled-loop poles on the table's linearisation with its payload, the same
+function, so the two commands agree); with ``--compensator``, exit code 2 and one line when
+that gate would refuse the loop.
 """
 
 from __future__ import annotations
@@ -44,7 +46,9 @@ def stability_command(
     out: Path = typer.Option(..., "--out", help="Output folder."),
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ) -> None:
-    """σ_max(ΔT0) bands, delay margin and sampled-loop poles of the planned test."""
+    """σ_max(ΔT0) bands, delay margin and sampled-loop poles of the planned test, and the
+    pre-run gate `rths run` applies (exit 2 when a compensator is given and the gate would
+    refuse it)."""
     from rths.errors import DataError, StabilityError
     from rths.io.config import load_config
     from rths.lab.backend import get_backend
@@ -63,6 +67,11 @@ def stability_command(
     out_dir = ensure_out_dir(out)
     backend = get_backend(lab_cfg.backend, config=lab_cfg, system=system)
     summary, freq, curves = loop_check(backend, system, lab_cfg.fixture.interface_height, comp)
+    # the verdict `rths run` will apply before anything moves, on the same models
+    from rths.rtloop.session import RTHSSession
+
+    gate = RTHSSession(cfg, compensator=comp).gate()
+    summary["run_gate"] = gate.summary()
     summary["files"] = [str(_plot(freq, curves, out_dir)), str(out_dir / "stability.json")]
     (out_dir / "stability.json").write_text(to_json(summary) + "\n", encoding="utf-8")
     if as_json:
@@ -77,11 +86,15 @@ def stability_command(
                 f"sampled loop ({name}): {'stable' if s['stable'] else 'UNSTABLE'}, "
                 f"spectral radius {s['spectral_radius']:.6f}"
             )
-    loop = summary["sampled_loop"].get("compensated")
-    if loop is not None and not loop["stable"]:
+    if not as_json:
+        typer.echo(
+            f"pre-run gate of rths run: spectral radius {gate.spectral_radius:.6f}, growth "
+            f"{gate.growth_per_s:+.3f}/s at {gate.critical_hz:.2f} Hz → "
+            f"{'passes' if gate.passed else 'REFUSES'}"
+        )
+    if comp is not None and not gate.passed:
         raise StabilityError(
-            f"the compensated sampled loop is unstable (spectral radius "
-            f"{loop['spectral_radius']:.6f} ≥ 1 at {loop['critical_pole_hz']:.1f} Hz)",
+            gate.reason(),
             where=str(compensator),
             hint="do not run this test; redesign the compensator",
         )

@@ -20,8 +20,8 @@ from rths.errors import ConfigError, StabilityError
 from rths.io.config import TestConfig, load_config
 from rths.io.jsonfile import to_json
 from rths.io.records import Channel, RunRecorder
+from rths.lab.compensation_run import lab_for_test
 from rths.lab.virtual import virtual_lab_from_config
-from rths.models.notional import NotionalSystem, notional_from_config
 from rths.rtloop.clocks import RunOutcome, run_offline, run_paced
 from rths.rtloop.gate import GateResult, loop_plant, stability_gate
 from rths.rtloop.setup import LoopSetup, build_loop_setup, record_channels
@@ -73,13 +73,14 @@ class RTHSSession:
 
     def __init__(self, config: TestConfig | str | Path, compensator=None, backend=None):
         self.config = config if isinstance(config, TestConfig) else load_config(config)
-        self.system: NotionalSystem = notional_from_config(self.config)
-        lab_cfg = self.config.lab or {}
-        if (lab_cfg.get("backend") or "virtual") != "virtual" and backend is None:
+        raw = self.config.lab or {}
+        if (raw.get("backend") or "virtual") != "virtual" and backend is None:
             raise ConfigError(
-                f"backend {lab_cfg.get('backend')!r} needs a hardware driver; pass a backend",
+                f"backend {raw.get('backend')!r} needs a hardware driver; pass a backend",
                 where="lab.backend",
             )
+        # the same lab every other step builds (table picked by the coupling when unnamed)
+        lab_cfg, self.system = lab_for_test(self.config, f"{self.config.source or 'config'}: lab")
         self.backend = backend or virtual_lab_from_config(lab_cfg, self.system, payload=True)
         self.compensator = compensator
         geometry = getattr(self.backend, "geometry", None)
