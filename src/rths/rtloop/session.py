@@ -183,7 +183,9 @@ class RTHSSession:
         channels = [Channel(*c) for c in record_channels(self.setup)]
         record = Path(record)
         metadata = self._metadata(gate)
-        text = self.config.source and Path(self.config.source).read_text(encoding="utf-8")
+        text = None  # the file's own text when it is there; config_json is always stored
+        if self.config.source and Path(self.config.source).is_file():
+            text = Path(self.config.source).read_text(encoding="utf-8")
         self.backend.open()
         with RunRecorder(
             record,
