@@ -103,3 +103,9 @@ def test_analyze_bad_config_exit_2_one_line(example_paths, tmp_path, mutate, exp
 def test_demo_rejects_an_unknown_case(tmp_path):
     result = run("demo", "--case", "3dof", "--out", tmp_path)
     assert result.exit_code == 2 and "--case" in result.stderr
+
+
+def test_run_rejects_a_non_positive_duration_before_anything_moves(example_paths, tmp_path):
+    result = run("run", example_paths["6dof"], "--duration", "-5", "--out", tmp_path)
+    assert result.exit_code == 2 and "--duration" in result.stderr
+    assert not (tmp_path / "run.h5").exists()

@@ -161,6 +161,10 @@ class RTHSSession:
         says the loop is unstable and ``force`` is False.
         """
         settings = self.config.run
+        if duration_s is not None and not (np.isfinite(duration_s) and duration_s > 0):
+            raise ConfigError(
+                f"must be a positive number of seconds, got {duration_s}", where="--duration"
+            )
         if duration_s is not None:
             settings = settings.model_copy(update={"duration_s": float(duration_s)})
         gate = self.gate()
