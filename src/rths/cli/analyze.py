@@ -42,8 +42,12 @@ def analyze_command(
     out: Path = typer.Option(..., "--out", help="Folder for figures and summary.json."),
     as_json: bool = typer.Option(False, "--json", help="Print summary.json on stdout."),
 ) -> None:
-    """Frequency-domain planning: ground-force PSD of the coupled system vs TPHS vs Darby,
-    the coupling bandwidth f_E, lateral-only coupling, and TPHS with transfer-system delays."""
+    """Plan a test: coupled vs TPHS vs Darby, f_E, delay sensitivity.
+
+    Writes the ground-force PSD of the coupled system vs TPHS vs Darby (modes and f_E
+    marked), lateral-only coupling, TPHS with transfer-system delays, the predicted table
+    motion, and summary.json.
+    """
     from rths.report.planning import planning_report
 
     summary = planning_report(config, ensure_out_dir(out))

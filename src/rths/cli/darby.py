@@ -24,8 +24,11 @@ def darby_command(
     ),
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ) -> None:
-    """Frequency f_E above which the Darby estimate is within the tolerance of the coupled
-    answer, the lower crossing fe_low, and f_E/f2."""
+    """Coupling bandwidth f_E of two SDOF stages (Darby vs coupled).
+
+    f_E is the frequency above which the Darby estimate is within the tolerance of the
+    coupled answer; fe_low the lower crossing; fe_ratio = f_E/f2.
+    """
     from rths.analysis.coupling import coupling_bandwidth, coupling_bandwidth_damped
 
     if damping > 0:

@@ -190,8 +190,11 @@ def demo_command(
         None, "--duration", help="RTHS excitation time (s); default the example's [run]."
     ),
 ) -> None:
-    """Run the whole procedure on the virtual lab: plan, compensate, check stability, run
-    the RTHS test and compare it with the full-system reference; writes OUT/index.html."""
+    """The whole RTHS procedure on the virtual lab, with a report.
+
+    Plan, compensate, check stability, run the RTHS test and compare it with the
+    full-system reference; writes OUT/index.html.
+    """
     config = bundled_example(case)
     summary = run_demo(config, out, duration_s=duration, say=typer.echo)
     run = summary["run"]

@@ -68,11 +68,13 @@ def run_command(
     ),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ) -> None:
-    """Run the RTHS test on the configured backend (virtual lab by default), record it, and
-    compare the ground-force PSD with the full-system reference, TPHS and Darby.
+    """Run the RTHS test: gated, recorded, compared, reported.
 
-    The pre-run gate refuses a loop the stability analysis predicts unstable (exit 2);
-    --force runs it anyway and the in-loop detector aborts and ramps down."""
+    Runs on the configured backend (virtual lab by default), records run.h5 and compares the
+    ground-force PSD with the full-system reference, TPHS and Darby. The pre-run gate
+    refuses a loop the stability analysis predicts unstable (exit 2); --force runs it
+    anyway and the in-loop detector aborts and ramps down.
+    """
     from rths.report.run_report import write_run_report
     from rths.rtloop.session import RTHSSession
 

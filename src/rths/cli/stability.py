@@ -46,9 +46,11 @@ def stability_command(
     out: Path = typer.Option(..., "--out", help="Output folder."),
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ) -> None:
-    """σ_max(ΔT0) bands, delay margin and sampled-loop poles of the planned test, and the
-    pre-run gate `rths run` applies (exit 2 when a compensator is given and the gate would
-    refuse it)."""
+    """Stability before anything moves: σ_max(ΔT0), delay margin, loop poles.
+
+    Also reports the pre-run gate `rths run` applies; exit 2 when a compensator is given and
+    that gate would refuse it.
+    """
     from rths.errors import DataError, StabilityError
     from rths.io.config import load_config
     from rths.lab.backend import get_backend
