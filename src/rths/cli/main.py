@@ -37,7 +37,9 @@ def _register() -> None:
     # One line per command module; each module defines ``register(app)``.
     from rths.cli import analyze, compensate, darby, demo, fit, identify, inspect, run, stability
 
-    for module in (darby, analyze, demo, identify, fit, inspect, run, compensate, stability):
+    # in the order of the procedure, so `rths --help` reads as the workflow
+    procedure = (demo, darby, analyze, identify, fit, compensate, stability, run, inspect)
+    for module in procedure:
         module.register(app)
     # -- further command modules register below this line --
 
