@@ -699,10 +699,8 @@ def simulate_linear(
     na = cmd.shape[1]
     ns = x.shape[0]
     h = dt / nsub
-    k1 = np.zeros(ns)
-    k2 = np.zeros(ns)
-    k3 = np.zeros(ns)
-    k4 = np.zeros(ns)
+    k1 = np.zeros(ns)  # derivative at the start of the interval (for the record)
+    kk = np.zeros((4, ns))  # RK4 stages
     xt = np.empty(ns)
     dl = np.empty(na)
     dld = np.empty(na)
@@ -758,116 +756,20 @@ def simulate_linear(
         c = cmd[s]
         f = fexc[s]
         for _ in range(nsub):
-            _deriv_linear(
-                x,
-                c,
-                f,
-                Aa,
-                Ba,
-                Ca,
-                Jinv,
-                eq_minv,
-                exc_w,
-                iso_Te,
-                iso_Tb,
-                iso_k,
-                iso_c,
-                k1,
-                dl,
-                dld,
-                qb,
-                vb,
-                Qb,
-                scratch,
-                na,
-                empty1,
-                empty2,
-                zero66,
-            )
+            for stage in range(4):
+                if stage == 0:
+                    for k in range(ns):
+                        xt[k] = x[k]
+                elif stage == 3:
+                    for k in range(ns):
+                        xt[k] = x[k] + h * kk[2, k]
+                else:
+                    for k in range(ns):
+                        xt[k] = x[k] + 0.5 * h * kk[stage - 1, k]
+                _deriv_linear(
+                    xt, c, f, Aa, Ba, Ca, Jinv, eq_minv, exc_w, iso_Te, iso_Tb, iso_k, iso_c,
+                    kk[stage], dl, dld, qb, vb, Qb, scratch, na, empty1, empty2, zero66,
+                )  # fmt: skip
             for k in range(ns):
-                xt[k] = x[k] + 0.5 * h * k1[k]
-            _deriv_linear(
-                xt,
-                c,
-                f,
-                Aa,
-                Ba,
-                Ca,
-                Jinv,
-                eq_minv,
-                exc_w,
-                iso_Te,
-                iso_Tb,
-                iso_k,
-                iso_c,
-                k2,
-                dl,
-                dld,
-                qb,
-                vb,
-                Qb,
-                scratch,
-                na,
-                empty1,
-                empty2,
-                zero66,
-            )
-            for k in range(ns):
-                xt[k] = x[k] + 0.5 * h * k2[k]
-            _deriv_linear(
-                xt,
-                c,
-                f,
-                Aa,
-                Ba,
-                Ca,
-                Jinv,
-                eq_minv,
-                exc_w,
-                iso_Te,
-                iso_Tb,
-                iso_k,
-                iso_c,
-                k3,
-                dl,
-                dld,
-                qb,
-                vb,
-                Qb,
-                scratch,
-                na,
-                empty1,
-                empty2,
-                zero66,
-            )
-            for k in range(ns):
-                xt[k] = x[k] + h * k3[k]
-            _deriv_linear(
-                xt,
-                c,
-                f,
-                Aa,
-                Ba,
-                Ca,
-                Jinv,
-                eq_minv,
-                exc_w,
-                iso_Te,
-                iso_Tb,
-                iso_k,
-                iso_c,
-                k4,
-                dl,
-                dld,
-                qb,
-                vb,
-                Qb,
-                scratch,
-                na,
-                empty1,
-                empty2,
-                zero66,
-            )
-            for k in range(ns):
-                x[k] += h / 6.0 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k])
+                x[k] += h / 6.0 * (kk[0, k] + 2.0 * kk[1, k] + 2.0 * kk[2, k] + kk[3, k])
     return n

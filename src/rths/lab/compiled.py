@@ -64,25 +64,7 @@ def lab_arrays(lab) -> LabArrays:
     hydraulic = rig.mode == "hydraulic"
     z6 = np.zeros((6, 6))
     if hydraulic:
-        hyd = (
-            rig.base_minv,
-            rig.base_damping,
-            rig.ground_T,
-            rig.ground_k,
-            rig.ground_c,
-            rig.eq_minv,
-            rig.exc_w,
-            rig.iso_Te,
-            rig.iso_Tb,
-            rig.iso_k,
-            rig.iso_c,
-            rig.pins,
-            rig.bases,
-            rig.L0,
-            rig.Jlin,
-            bool(rig.exact),
-            rig.hyd,
-        )
+        hyd = rig.hydraulic_params()
         lin = (np.zeros((0, 0)), np.zeros((0, 0)), np.zeros((0, 0)), np.zeros((6, 0)))
     else:
         Aa, Ba, Ca, Jinv = rig.lin

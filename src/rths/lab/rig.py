@@ -456,23 +456,7 @@ class Rig:
                 fexc,
                 dt,
                 nsub,
-                self.base_minv,
-                self.base_damping,
-                self.ground_T,
-                self.ground_k,
-                self.ground_c,
-                self.eq_minv,
-                self.exc_w,
-                self.iso_Te,
-                self.iso_Tb,
-                self.iso_k,
-                self.iso_c,
-                self.pins,
-                self.bases,
-                self.L0,
-                self.Jlin,
-                self.exact,
-                self.hyd,
+                *self.hydraulic_params(),
                 energy,
                 lvdt,
                 force,
@@ -483,12 +467,10 @@ class Rig:
             )
         return RigOutput(lvdt, force, ground, pose, flags, events, int(done))
 
-    def derivative(self, x: np.ndarray, cmd: np.ndarray, fexc: float = 0.0) -> np.ndarray:
-        """State derivative (hydraulic mode), energy rates included."""
-        return K.deriv_hydraulic(
-            np.asarray(x, float),
-            np.asarray(cmd, float),
-            float(fexc),
+    def hydraulic_params(self) -> tuple:
+        """The model arrays the hydraulic kernels take, in their argument order (from
+        ``base_minv`` to ``hyd``); one place for every caller, compiled loops included."""
+        return (
             self.base_minv,
             self.base_damping,
             self.ground_T,
@@ -506,6 +488,15 @@ class Rig:
             self.Jlin,
             self.exact,
             self.hyd,
+        )
+
+    def derivative(self, x: np.ndarray, cmd: np.ndarray, fexc: float = 0.0) -> np.ndarray:
+        """State derivative (hydraulic mode), energy rates included."""
+        return K.deriv_hydraulic(
+            np.asarray(x, float),
+            np.asarray(cmd, float),
+            float(fexc),
+            *self.hydraulic_params(),
             True,
         )
 
