@@ -35,6 +35,11 @@ def test_compensator_over_the_gain_limit_is_refused_and_not_written(tmp_path, ex
     assert res.exit_code == 2
     line = res.output.strip().splitlines()[-1]
     assert "compensator gain up to Nyquist is" in line and "above the 40 dB limit" in line
+    # the refusal says what is reachable at all at this limit (rths.transfer.bounds)
+    reach = line.split("reaches at this limit is ")[1].rstrip(")")
+    best = {p.split()[0]: float(p.split()[1]) for p in reach.split(", ")}
+    assert set(best) == {"X1", "X2", "Y1", "Z1", "Z2", "Z3"}
+    assert max(best.values()) > 1.0
     assert not (out / "compensator.json").exists()
 
 

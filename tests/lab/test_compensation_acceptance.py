@@ -58,6 +58,35 @@ def test_hybrid_compensation_of_all_six_actuators(run6, tmp_path):
 
 
 @pytest.mark.slow
+def test_flat_identification_tracks_worse_at_the_test_spectrum(run6, six_dof):
+    """The source's observation [5.5.1]: a compensator built from flat 0.02 in BLWN tracks
+    the test's own spectrum worse than the hybrid-built one, both driven by the same record."""
+    from rths.lab.compensation_run import compare_identification_drives
+
+    run, vl = run6
+    lab, system = six_dof
+    with vl:
+        cmp = compare_identification_drives(
+            vl,
+            run,
+            system=system,
+            geometry=vl.geometry,
+            interface_height=lab.fixture.interface_height,
+            duration=32.0,
+            hf_limit_db=80.0,
+            rng=np.random.default_rng(1),
+        )
+    flat, hyb = cmp["flat"]["actuators"], cmp["hybrid"]["actuators"]
+    d_flat = np.mean([abs(m["delay_ms"]) for m in flat.values()])
+    d_hyb = np.mean([abs(m["delay_ms"]) for m in hyb.values()])
+    e_flat = np.mean([m["max_mag_err_db"] for m in flat.values()])
+    e_hyb = np.mean([m["max_mag_err_db"] for m in hyb.values()])
+    assert d_flat > 2 * d_hyb and d_flat > 0.7
+    assert e_flat > e_hyb
+    assert len(cmp["worse"]) >= 4
+
+
+@pytest.mark.slow
 def test_the_same_design_is_refused_at_40_db(run6):
     from rths.transfer.compensation import design_compensator
 

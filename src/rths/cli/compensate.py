@@ -6,7 +6,11 @@ Writes to ``--out``: ``compensator.json`` (reloadable with
 coherence of ``x_m/x_d`` per actuator, uncompensated and compensated), ``compensator_gain.png``
 (``|C|`` up to Nyquist with the limit) and ``compensation.json`` (per actuator
 ``max_mag_err_db`` and ``delay_ms`` over 0–20 Hz, ``hf_gain_db``, the uncompensated numbers
-beside them, iterations used). The table is picked by :func:`rths.lab.compensation_run.lab_for_test`
+beside them, iterations used, ``bound_at_limit``: the best any FIR feedforward could reach at
+the gain limit, see :mod:`rths.transfer.bounds`; with ``--compare-flat`` also
+``flat_vs_hybrid``, see
+:func:`rths.lab.compensation_run.compare_identification_drives`). The table is picked by
+:func:`rths.lab.compensation_run.lab_for_test`
 (lateral coupling → uniaxial table unless ``[lab] table`` says otherwise).
 """
 
@@ -82,12 +86,23 @@ def compensate_command(
     feedback: float = typer.Option(None, "--feedback", help="Feedback gain K."),
     duration: float = typer.Option(None, "--duration", help="Seconds recorded per test."),
     seed: int = typer.Option(None, "--seed", help="Noise seed (default: lab.seed)."),
+    compare_flat: bool = typer.Option(
+        False,
+        "--compare-flat",
+        help="Also build a compensator from flat BLWN identification and judge both at the "
+        "test's spectrum.",
+    ),
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ) -> None:
     """Design and verify the transfer-system compensator (LPIC + feedback)."""
     from rths.io.config import load_config
     from rths.lab.backend import get_backend
-    from rths.lab.compensation_run import lab_for_test, run_compensation
+    from rths.lab.compensation_run import (
+        compare_identification_drives,
+        lab_for_test,
+        run_compensation,
+        tracking_bounds,
+    )
 
     cfg = load_config(config)
     c = cfg.compensation  # command-line values override the config's [compensation]
@@ -131,9 +146,29 @@ def compensate_command(
             rng=rng,
             progress=progress,
         )
+        comparison = None
+        if compare_flat:
+            comparison = compare_identification_drives(
+                backend,
+                run,
+                system=system,
+                geometry=backend.geometry,
+                interface_height=lab_cfg.fixture.interface_height,
+                duration=duration,
+                order=order,
+                cutoff_hz=cutoff,
+                feedback_gain=feedback,
+                hf_limit_db=hf_limit,
+                rng=rng,
+                progress=progress,
+            )
+    bound = tracking_bounds(run.uncompensated, run.compensator.fs, hf_limit)
     comp_path = run.compensator.save(out_dir / "compensator.json")
     result = run.summary()
     result["drive"] = "hybrid" if hybrid else "flat"
+    result["bound_at_limit"] = bound
+    if comparison is not None:
+        result["flat_vs_hybrid"] = comparison
     result["files"] = [str(p) for p in _plots(run, out_dir)] + [
         str(comp_path),
         str(out_dir / "compensation.json"),
@@ -149,9 +184,31 @@ def compensate_command(
                 f"ms), |C| up to Nyquist {m['hf_gain_db']:.1f} dB"
             )
         typer.echo(
+            f"best any FIR feedforward reaches at {hf_limit:g} dB (from the uncompensated "
+            "identification): "
+            + ", ".join(f"{n} {b['max_mag_err_db']:.2f} dB" for n, b in bound.items())
+        )
+        if comparison is not None:
+            _echo_comparison(comparison)
+        typer.echo(
             f"{run.iterations} iteration(s), targets {'met' if run.met_targets else 'NOT met'};"
             f" wrote {out_dir}"
         )
+
+
+def _echo_comparison(cmp: dict) -> None:
+    typer.echo("at the test's spectrum (flat-built vs hybrid-built):")
+    flat, hyb = cmp["flat"], cmp["hybrid"]["actuators"]
+    if "refused" in flat:
+        typer.echo(f"  flat-built compensator refused: {flat['refused']}")
+        return
+    for n, h in hyb.items():
+        f = flat["actuators"][n]
+        typer.echo(
+            f"  {n}: flat {f['max_mag_err_db']:.2f} dB {f['delay_ms']:+.2f} ms | hybrid "
+            f"{h['max_mag_err_db']:.2f} dB {h['delay_ms']:+.2f} ms"
+        )
+    typer.echo(f"  flat-built tracks worse on: {', '.join(cmp['worse']) or 'none'}")
 
 
 def register(app: typer.Typer) -> None:

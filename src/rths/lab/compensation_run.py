@@ -43,10 +43,12 @@ from rths.transfer.iteration import fit_plant, hybrid_drive_psd, plant_from_trac
 __all__ = [
     "CompensationRun",
     "TrackingTest",
+    "compare_identification_drives",
     "drive_records",
     "identify_compensated",
     "lab_for_test",
     "run_compensation",
+    "tracking_bounds",
     "tracking_test",
 ]
 
@@ -244,6 +246,54 @@ def _stable_fit(freq, h, coh, order, band, cutoff_hz, name):
     raise err
 
 
+def _design(fits, names, fs, cutoff_hz, feedback_gain, hf_limit_db, drive) -> Compensator:
+    return design_compensator(
+        [f.model for f in fits],
+        names,
+        fs,
+        method="fixed",
+        cutoff_hz=cutoff_hz,
+        feedback_gain=feedback_gain,
+        hf_limit_db=hf_limit_db,
+        info={
+            "fit": {
+                nm: {
+                    "method": f.method,
+                    "order": f.model.den.size - 1,
+                    "inverse_error": f.inverse_error,
+                }
+                for nm, f in zip(names, fits, strict=True)
+            },
+            "drive": drive,
+        },
+    )
+
+
+def tracking_bounds(test: TrackingTest, fs: float, hf_limit_db: float) -> dict:
+    """Per actuator, the best tracking any feedforward alone could reach at the gain limit,
+    from a tracking test (:func:`rths.transfer.bounds.best_tracking` on ``test.tracking``,
+    frequencies with coherence ≥ 0.8 over 0–20 Hz): ``error``, ``max_mag_err_db``,
+    ``delay_ms``, ``hf_gain_db``."""
+    from rths.transfer.bounds import best_tracking
+
+    out = {}
+    for i, n in enumerate(test.metrics):
+        b = best_tracking(
+            test.freq,
+            test.tracking[:, i],
+            fs,
+            hf_limit_db=hf_limit_db,
+            weight=(test.coherence[:, i] >= 0.8).astype(float),
+        )
+        out[n] = {
+            "error": b.error,
+            "max_mag_err_db": b.max_mag_err_db,
+            "delay_ms": b.delay_ms,
+            "hf_gain_db": b.hf_gain_db,
+        }
+    return out
+
+
 def _meets(metrics: dict, mag_db: float, delay_ms: float) -> bool:
     return all(
         m["max_mag_err_db"] <= mag_db and abs(m["delay_ms"]) < delay_ms for m in metrics.values()
@@ -334,26 +384,19 @@ def run_compensation(
             _stable_fit(unc.freq, plant[:, i], coh[:, i], order, fit_band, cutoff_hz, nm)
             for i, nm in enumerate(names)
         ]
-        comp = design_compensator(
-            [f.model for f in fits],
-            names,
-            fs,
-            method="fixed",
-            cutoff_hz=cutoff_hz,
-            feedback_gain=feedback_gain,
-            hf_limit_db=hf_limit_db,
-            info={
-                "fit": {
-                    nm: {
-                        "method": f.method,
-                        "order": f.model.den.size - 1,
-                        "inverse_error": f.inverse_error,
-                    }
-                    for nm, f in zip(names, fits, strict=True)
-                },
-                "drive": drive,
-            },
-        )
+        try:
+            comp = _design(fits, names, fs, cutoff_hz, feedback_gain, hf_limit_db, drive)
+        except StabilityError as exc:
+            if "up to Nyquist" not in exc.message:
+                raise
+            best = tracking_bounds(unc, fs, hf_limit_db)
+            reach = ", ".join(f"{n} {b['max_mag_err_db']:.2f} dB" for n, b in best.items())
+            raise StabilityError(
+                exc.message,
+                where=exc.where,
+                hint=f"{exc.hint}; on this identification the best any 160-tap FIR feedforward "
+                f"reaches at this limit is {reach}",
+            ) from exc
         final = test(comp, f"iteration {it}")
         history.append(
             {
@@ -385,6 +428,105 @@ def run_compensation(
     }
     comp = Compensator(comp.names, comp.fs, comp.feedforward, comp.feedback_gain, comp.plants, info)
     return CompensationRun(comp, unc, final, history, len(history), met)
+
+
+def compare_identification_drives(
+    backend: Backend,
+    hybrid_run: CompensationRun,
+    *,
+    system,
+    geometry,
+    interface_height: float = 0.0,
+    duration: float = 48.0,
+    settle: float = 2.0,
+    nperseg: int = 4096,
+    order: int = 5,
+    cutoff_hz: float = 60.0,
+    fit_band: tuple[float, float] = (0.2, 20.0),
+    feedback_gain: float = 0.3,
+    hf_limit_db: float = 40.0,
+    flat_rms: float = 0.02 * _IN,
+    rng: np.random.Generator | None = None,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> dict:
+    """Flat vs hybrid identification, judged at the test's own spectrum (source [5.5.1]).
+
+    Builds a compensator from one flat ``flat_rms`` BLWN identification (one design, no
+    iteration), then drives the *same* hybrid record (the displacement spectra TPHS predicts
+    for the test) through it and through ``hybrid_run``'s compensator and reports the
+    tracking of both. A flat design the gain limit or the fit refuses is reported with the
+    reason instead of numbers.
+
+    Returns
+    -------
+    dict
+        ``{"flat": {...}, "hybrid": {...}, "flat_rms_m": ..., "worse": [...]}``: per
+        compensator ``{"actuators": {name: {"max_mag_err_db", "delay_ms"}},
+        "hf_gain_db": {...}}`` or ``{"refused": reason}``; ``worse`` lists the actuators the
+        flat-built compensator tracks worse (larger magnitude error or larger ``|delay|``).
+    """
+    rng = rng if rng is not None else np.random.default_rng(0)
+    fs = backend.fs
+    n_set = round(settle * fs)
+    n = n_set + round(duration * fs)
+    out: dict = {"flat_rms_m": float(flat_rms)}
+    try:
+        flat = run_compensation(
+            backend,
+            system=system,
+            geometry=geometry,
+            interface_height=interface_height,
+            drive="flat",
+            iterations=1,
+            duration=duration,
+            settle=settle,
+            nperseg=nperseg,
+            order=order,
+            cutoff_hz=cutoff_hz,
+            fit_band=fit_band,
+            feedback_gain=feedback_gain,
+            hf_limit_db=hf_limit_db,
+            flat_rms=flat_rms,
+            rng=rng,
+            progress=None if progress is None else (lambda s, k, t: progress(f"flat {s}", k, t)),
+        )
+    except RthsError as exc:
+        flat = None
+        out["flat"] = {"refused": exc.one_line()}
+    x_d = drive_records(
+        backend,
+        n,
+        rng,
+        kind="hybrid",
+        system=system,
+        geometry=geometry,
+        interface_height=interface_height,
+    )
+
+    def judge(comp: Compensator, stage: str) -> dict:
+        cb = None if progress is None else (lambda k: progress(stage, k, n))
+        t = tracking_test(backend, comp, x_d, settle=n_set, nperseg=nperseg, progress=cb)
+        return {
+            "actuators": {
+                nm: {"max_mag_err_db": m["max_mag_err_db"], "delay_ms": m["delay_ms"]}
+                for nm, m in t.metrics.items()
+            },
+            "hf_gain_db": dict(comp.info["hf_gain_db"]),
+        }
+
+    out["hybrid"] = judge(hybrid_run.compensator, "hybrid-built at the test spectrum")
+    if flat is not None:
+        out["flat"] = judge(flat.compensator, "flat-built at the test spectrum")
+        h, f = out["hybrid"]["actuators"], out["flat"]["actuators"]
+        out["worse"] = [
+            nm
+            for nm in h
+            if f[nm]["max_mag_err_db"] > h[nm]["max_mag_err_db"]
+            or abs(f[nm]["delay_ms"]) > abs(h[nm]["delay_ms"])
+        ]
+    else:
+        out["worse"] = list(hybrid_run.compensator.names)
+    return out
 
 
 def lab_for_test(cfg, source: str = "lab"):
