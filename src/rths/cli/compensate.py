@@ -131,37 +131,24 @@ def compensate_command(
                 tasks[stage] = bar.add_task(stage, total=n)
             bar.advance(tasks[stage], k)
 
+        common = {
+            "system": system,
+            "geometry": backend.geometry,
+            "interface_height": lab_cfg.fixture.interface_height,
+            "duration": duration,
+            "order": order,
+            "cutoff_hz": cutoff,
+            "feedback_gain": feedback,
+            "hf_limit_db": hf_limit,
+            "rng": rng,
+            "progress": progress,
+        }
         run = run_compensation(
-            backend,
-            system=system,
-            geometry=backend.geometry,
-            interface_height=lab_cfg.fixture.interface_height,
-            drive="hybrid" if hybrid else "flat",
-            iterations=iterations,
-            duration=duration,
-            order=order,
-            cutoff_hz=cutoff,
-            feedback_gain=feedback,
-            hf_limit_db=hf_limit,
-            rng=rng,
-            progress=progress,
+            backend, drive="hybrid" if hybrid else "flat", iterations=iterations, **common
         )
         comparison = None
         if compare_flat:
-            comparison = compare_identification_drives(
-                backend,
-                run,
-                system=system,
-                geometry=backend.geometry,
-                interface_height=lab_cfg.fixture.interface_height,
-                duration=duration,
-                order=order,
-                cutoff_hz=cutoff,
-                feedback_gain=feedback,
-                hf_limit_db=hf_limit,
-                rng=rng,
-                progress=progress,
-            )
+            comparison = compare_identification_drives(backend, run, **common)
     bound = tracking_bounds(run.uncompensated, run.compensator.fs, hf_limit)
     comp_path = run.compensator.save(out_dir / "compensator.json")
     result = run.summary()

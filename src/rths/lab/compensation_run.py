@@ -440,14 +440,10 @@ def compare_identification_drives(
     duration: float = 48.0,
     settle: float = 2.0,
     nperseg: int = 4096,
-    order: int = 5,
-    cutoff_hz: float = 60.0,
-    fit_band: tuple[float, float] = (0.2, 20.0),
-    feedback_gain: float = 0.3,
-    hf_limit_db: float = 40.0,
     flat_rms: float = 0.02 * _IN,
     rng: np.random.Generator | None = None,
     progress: Callable[[str, int, int], None] | None = None,
+    **design,
 ) -> dict:
     """Flat vs hybrid identification, judged at the test's own spectrum (source [5.5.1]).
 
@@ -481,14 +477,10 @@ def compare_identification_drives(
             duration=duration,
             settle=settle,
             nperseg=nperseg,
-            order=order,
-            cutoff_hz=cutoff_hz,
-            fit_band=fit_band,
-            feedback_gain=feedback_gain,
-            hf_limit_db=hf_limit_db,
             flat_rms=flat_rms,
             rng=rng,
             progress=None if progress is None else (lambda s, k, t: progress(f"flat {s}", k, t)),
+            **design,
         )
     except RthsError as exc:
         flat = None
