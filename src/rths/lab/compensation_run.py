@@ -391,12 +391,10 @@ def run_compensation(
                 raise
             best = tracking_bounds(unc, fs, hf_limit_db)
             reach = ", ".join(f"{n} {b['max_mag_err_db']:.2f} dB" for n, b in best.items())
-            raise StabilityError(
-                exc.message,
-                where=exc.where,
-                hint=f"{exc.hint}; on this identification the best any 160-tap FIR feedforward "
-                f"reaches at this limit is {reach}",
-            ) from exc
+            bound = "on this identification the best any 160-tap FIR feedforward reaches at "
+            bound += f"this limit is {reach}"
+            hint = f"{exc.hint}; {bound}" if exc.hint else bound
+            raise StabilityError(exc.message, where=exc.where, hint=hint) from exc
         final = test(comp, f"iteration {it}")
         history.append(
             {
