@@ -153,7 +153,7 @@ def numpy_baseline(session: RTHSSession, n_steps: int) -> np.ndarray:
     """The loop step written plainly: matrix products per sample, the lab through step()."""
     st = session.setup
     lab = session.backend.open()
-    dense = st.numerical.dense()
+    dense = st.numerical.loop_output()  # the kernel's mid-interval output
     Ad, Bd, C, D = dense.A, dense.B, dense.C, dense.D
     r, na = st.r, st.n_act
     fidx = [lab.output_index(f) for f in st.force_names]
@@ -170,8 +170,8 @@ def numpy_baseline(session: RTHSSession, n_steps: int) -> np.ndarray:
         if not (np.all(np.isfinite(F)) and np.all(np.isfinite(xm))):
             break
         W = st.Tw @ F
-        x = Ad @ x + Bd @ W
         yn = C @ x + D @ W
+        x = Ad @ x + Bd @ W
         xd = st.J @ (st.Gq @ yn[:r])
         u = np.clip(xd, -st.stroke, st.stroke)
         env = st.env_alpha * env + (1 - st.env_alpha) * xd**2

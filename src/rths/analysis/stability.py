@@ -292,7 +292,9 @@ def sampled_loop_poles(
     Notes
     -----
     Per sample ``k`` (the order the loop kernel runs): read ``F[k]``, ``x_m[k]``; advance the
-    numerical substructure with ``F[k]`` held and take its new output as the desired pose;
+    numerical substructure with ``F[k]`` held and take its mid-interval output
+    ``½ C (x_n[k] + x_n[k+1])`` as the desired pose
+    (:mod:`rths.rtloop.substructure`);
     ``x_d = J q_d``; ``u[k] = C x_d + K (x_d − x_m[k])``; the plant receives
     ``u[k − io_delay_samples]`` over the next interval.
     """
@@ -327,8 +329,8 @@ def sampled_loop_poles(
     Cn = Nd.C[:nq]
     if np.any(np.abs(Nd.D[:nq]) > 0):
         raise ModelError("numerical substructure must be strictly proper")
-    # desired pose q_d = Cn (An xn + Bn F) with F = CF xg
-    Qg, Qn = Cn @ Nd.B @ CF, Cn @ Nd.A  # q_d = Qg xg + Qn xn
+    # desired pose q_d = ½ Cn (xn + An xn + Bn F) with F = CF xg (mid-interval output)
+    Qg, Qn = 0.5 * Cn @ Nd.B @ CF, 0.5 * Cn @ (np.eye(nn) + Nd.A)  # q_d = Qg xg + Qn xn
     Xg, Xn = J @ Qg, J @ Qn  # x_d
     Ac, Bc, Cc, Dc = feedforward.A, feedforward.B, feedforward.C, feedforward.D
     # u = Cc xc + (Dc + K) x_d − K CX xg

@@ -8,8 +8,9 @@ Per sample ``k`` (:func:`loop_step`), on preallocated arrays only:
    force limit, measured stroke, an external abort code (watchdog, backend failure,
    operator) passed in by the clock;
 2. resultant wrench ``W = T_w F`` at the interface reference;
-3. numerical substructure, exact ZOH modal step (:func:`rths.rtloop.substructure.modal_step`):
-   its first ``r`` outputs are the interface pose commanded, the rest virtual sensors;
+3. numerical substructure, exact ZOH modal step (:func:`rths.rtloop.substructure.modal_step`,
+   mid-interval output): its first ``r`` outputs are the interface pose commanded, the rest
+   virtual sensors;
 4. platen pose ``q = G_q y[:r]``, actuator displacements ``x_d = ρ J q`` (``ρ`` the ramp);
 5. compensation ``u = C x_d + K (x_d − x_m)`` (``C`` a discrete state-space model);
 6. command checks: stroke (the command is clamped and the test aborted), velocity;

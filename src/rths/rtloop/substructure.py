@@ -8,8 +8,17 @@ then costs O(n_states · (n_in + n_out)) instead of O(n_states²), so large FE-d
 grow with their number of modes.
 
 Step convention (the loop's order): with ``u[k]`` held over ``[t_k, t_k+1]``,
-``x[k+1] = A_d x[k] + B_d u[k]`` and the output returned is ``y[k+1] = C x[k+1] + D u[k]``
-— the response at the end of the interval, which the loop commands next.
+``x[k+1] = A_d x[k] + B_d u[k]`` and the output returned is the mid-interval value
+``y[k] = ½ C (x[k] + x[k+1]) + D u[k]``, which the loop commands at ``t_k``.
+
+Why the mid-interval value: with the force held from ``t_k``, ``C x[k+1]`` is the model's
+response at ``t_k+1`` to a force that lags the measured one by half a sample on average,
+i.e. about the true response at ``t_k + h/2``. Commanding it at ``t_k`` leads the loop by
+half a sample, which is not in any tracking measurement (``x_d`` is the reference) and
+shifts the damping of the coupled modes (on the notional 6-DOF test: +1.4 dB at the 1.6 Hz
+mode, −0.5 dB at the 7.5 Hz mode). The average of the states at both ends of the interval
+is the response at ``t_k`` to second order, at a magnitude cost of ``cos(ωh/2)`` (0.02 dB at
+20 Hz and 1024 Hz).
 """
 
 from __future__ import annotations
@@ -121,7 +130,8 @@ class ModalSubstructure:
         return int(self.Bd.shape[0])
 
     def dense(self) -> StateSpace:
-        """The same discrete model as dense matrices (for checks and analysis)."""
+        """The ZOH model of the states as dense matrices, ``y[k] = C x[k] + D u[k]`` (for
+        checks and analysis; the loop's mid-interval output is :meth:`loop_output`)."""
         n = self.n_states
         A = np.zeros((n, n))
         for b, (s, k) in enumerate(zip(self.starts, self.sizes, strict=True)):
@@ -129,8 +139,24 @@ class ModalSubstructure:
         m = self.model
         return StateSpace(A, self.Bd, self.C, self.D, self.dt, m.inputs, m.outputs)
 
+    def loop_output(self) -> StateSpace:
+        """The discrete model from ``u[k]`` to the output the loop uses at step ``k``,
+        ``½ C (x[k] + x[k+1]) + D u[k]``, as dense matrices."""
+        d = self.dense()
+        n = self.n_states
+        return StateSpace(
+            d.A,
+            d.B,
+            0.5 * self.C @ (np.eye(n) + d.A),
+            0.5 * self.C @ d.B + self.D,
+            self.dt,
+            d.inputs,
+            d.outputs,
+        )
+
     def simulate(self, u: np.ndarray) -> np.ndarray:
-        """Run the compiled step over inputs ``(n_steps, n_in)``; returns ``y[k+1]`` rows."""
+        """Run the compiled step over inputs ``(n_steps, n_in)``; returns the loop's output
+        rows ``½ C (x[k] + x[k+1]) + D u[k]``."""
         u = np.ascontiguousarray(u, dtype=float)
         x = np.zeros(self.n_states)
         xn = np.zeros_like(x)
@@ -143,7 +169,8 @@ class ModalSubstructure:
 
 @njit(cache=True)
 def modal_step(starts, sizes, Ad, Bd, C, D, x, x_next, u, y):  # pragma: no cover - compiled
-    """One exact ZOH step in block form: ``x_next = A_d x + B_d u``, ``y = C x_next + D u``.
+    """One exact ZOH step in block form: ``x_next = A_d x + B_d u`` and the mid-interval
+    output ``y = ½ C (x + x_next) + D u`` (module notes).
 
     All arrays are preallocated; nothing is allocated here. ``x`` and ``x_next`` must be
     distinct; the caller swaps them.
@@ -168,7 +195,8 @@ def modal_step(starts, sizes, Ad, Bd, C, D, x, x_next, u, y):  # pragma: no cove
     for i in range(C.shape[0]):
         acc = 0.0
         for j in range(n):
-            acc += C[i, j] * x_next[j]
+            acc += C[i, j] * (x[j] + x_next[j])
+        acc *= 0.5
         for j in range(m):
             acc += D[i, j] * u[j]
         y[i] = acc
