@@ -25,6 +25,8 @@ from rths.transfer.iteration import (
     hybrid_drive_psd,
     plant_from_tracking,
     pose_shift,
+    predicted_test_motion,
+    spectrum_fit_weights,
 )
 from rths.transfer.kinematics import uniaxial_geometry
 
@@ -201,3 +203,71 @@ def test_hybrid_drive_of_the_uniaxial_test_is_the_tphs_prediction(system_uniaxia
     G = pose_shift(0.1)
     q = G @ np.array([0, 0, 0, 0.01, 0, 0])  # roll about x at the interface, 0.1 m above
     assert q[1] == pytest.approx(0.001) and q[3] == 0.01
+
+
+def _bin_share_by_trapezoid(system, geometry, height, centres, df, band):
+    """Independent oracle: each bin's share of the predicted PSD by trapezoid integration on
+    a grid 16× denser than the sub-grid the weights use."""
+    out = []
+    for c in centres:
+        g = np.linspace(c - df / 2, c + df / 2, 513)
+        out.append(np.trapezoid(hybrid_drive_psd(system, geometry, height, g)[:, 0], g) / df)
+    p = np.array(out)
+    return p / p.sum()
+
+
+def test_spectrum_fit_weights_are_the_bin_averaged_drive_spectrum(system_uniaxial):
+    geom = uniaxial_geometry()
+    df = 0.25
+    f = np.arange(0, 161) * df  # the identification grid (fs 1024, nperseg 4096) to 40 Hz
+    band = (0.2, 20.0)
+    w = spectrum_fit_weights(system_uniaxial, geom, 0.04, f, band, floor=0.0)
+    inside = (f >= band[0]) & (f <= band[1])
+    assert np.all(w[~inside] == 0) and w[inside].sum() == pytest.approx(1.0)
+    share = _bin_share_by_trapezoid(system_uniaxial, geom, 0.04, f[inside], df, band)
+    np.testing.assert_allclose(w[inside, 0], share, rtol=0.02, atol=1e-6)
+    # the two coupled modes (about 2 and 5.75 Hz) carry most of the test's motion
+    top = f[inside][np.argsort(w[inside, 0])[-2:]]
+    assert any(abs(t - 2.0) < 0.3 for t in top) and any(abs(t - 5.75) < 0.5 for t in top)
+    flat = spectrum_fit_weights(system_uniaxial, geom, 0.04, f, band, floor=1.0)
+    np.testing.assert_allclose(flat[inside, 0], 1.0 / inside.sum())
+    with pytest.raises(DataError):
+        spectrum_fit_weights(system_uniaxial, geom, 0.04, f, band, floor=1.5)
+
+
+def test_spectrum_weighted_fit_tracks_better_where_the_test_moves(system_uniaxial):
+    # a table with 25 ms of pure delay: an order-5 constant-numerator fit cannot invert it
+    # over the whole band, so where its accuracy goes is decided by the weights
+    f = np.arange(1, 161) * 0.25
+    A = actuator(delay=0.025).frequency_response(f)
+    band = (0.2, 20.0)
+    w = spectrum_fit_weights(system_uniaxial, uniaxial_geometry(), 0.04, f, band)
+    errs = {}
+    for name, weight in (("uniform", np.ones(f.size)), ("test", w[:, 0])):
+        fit = fit_plant(f, A, weight, order=5, band=band, cutoff_hz=60.0)
+        L = low_pass(np.full(5, -2 * np.pi * 60.0)).frequency_response(f)
+        err = np.abs(A * L / fit.model.frequency_response(f) - 1)  # tracking error, exact plant
+        errs[name] = err[np.argmin(np.abs(f - 2.0))]
+    assert errs["test"] < 0.3 * errs["uniform"]
+
+
+def test_predicted_test_motion_is_the_stage_drive_through_the_planned_transfer(system_uniaxial):
+    """Bin by bin, |motion|²/|stage|² of the whole record's DFT is the planned actuator
+    spectrum over the drive spectrum (:func:`hybrid_drive_psd` equals the planning module's,
+    test above), and nothing is left above ``f_max``."""
+    from rths.analysis.planning import blwn_psd
+
+    fs, n, f_max = 256.0, 2**14, 40.0
+    stage, motion = predicted_test_motion(
+        system_uniaxial, uniaxial_geometry(), 0.04, n, fs, np.random.default_rng(4), f_max
+    )
+    assert motion.shape == (n, 1) and stage.shape == (n,)
+    ex = system_uniaxial.exciter
+    assert np.sqrt(np.mean(stage**2)) == pytest.approx(ex.rms)
+    f = np.fft.rfftfreq(n, 1 / fs)
+    E, M = np.fft.rfft(stage), np.fft.rfft(motion[:, 0])
+    band = (f >= 0.2) & (f <= 30.0)
+    expected = hybrid_drive_psd(system_uniaxial, uniaxial_geometry(), 0.04, f[band])[:, 0]
+    expected = expected / blwn_psd(f[band], ex.rms, ex.cutoff_hz, ex.order)
+    np.testing.assert_allclose(np.abs(M[band]) ** 2 / np.abs(E[band]) ** 2, expected, rtol=1e-8)
+    assert np.max(np.abs(M[f > f_max])) < 1e-12 * np.max(np.abs(M))

@@ -140,6 +140,8 @@ def compensate_command(
             "cutoff_hz": cutoff,
             "feedback_gain": feedback,
             "hf_limit_db": hf_limit,
+            "fit_weighting": c.fit_weighting,
+            "spectrum_floor": c.spectrum_floor,
             "rng": rng,
             "progress": progress,
         }

@@ -92,6 +92,8 @@ def run_demo(
                 cutoff_hz=c.cutoff_hz,
                 feedback_gain=c.feedback_gain,
                 hf_limit_db=c.hf_limit_db,
+                fit_weighting=c.fit_weighting,
+                spectrum_floor=c.spectrum_floor,
                 rng=np.random.default_rng(lab_cfg.seed),
             )
         comp_dir = ensure_out_dir(out / "compensate")

@@ -180,6 +180,16 @@ class CompensationConfig(StrictModel):
     hybrid: bool = Field(
         default=True, description="Identify with the TPHS-predicted spectra (else flat BLWN)."
     )
+    fit_weighting: Literal["test-spectrum", "coherence"] = Field(
+        default="test-spectrum",
+        description=(
+            "Weight of the plant fit: coherence × the test's predicted spectrum share "
+            "(accuracy at the coupled modes), or coherence alone."
+        ),
+    )
+    spectrum_floor: float = Field(
+        default=0.05, ge=0, le=1, description="Uniform share of the test-spectrum weights."
+    )
 
 
 class SafetyConfig(StrictModel):

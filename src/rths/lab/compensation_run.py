@@ -4,10 +4,13 @@
 
 Tracking tests (:func:`tracking_test`)
 --------------------------------------
-Every actuator is driven with its own (uncorrelated) desired displacement ``x_d``: either
-Gaussian noise with the auto spectrum TPHS predicts for the actual test
-(:func:`rths.transfer.iteration.hybrid_drive_psd`, *hybrid* identification) or flat
-band-limited white noise at a fixed RMS (the source's 0.02 in, *flat*). The command is
+The desired displacements ``x_d`` are either the *hybrid* drive — the actuator motion TPHS
+predicts for one random record of the actual test
+(:func:`rths.transfer.iteration.predicted_test_motion`: every actuator moves in the test's
+own proportions and phases) plus an independent part, Gaussian noise with each actuator's
+predicted auto spectrum (:func:`rths.transfer.iteration.hybrid_drive_psd`) scaled by
+``independent_share`` — or *flat*: independent band-limited white noise at a fixed RMS
+(the source's 0.02 in). The command is
 ``u = C x_d + K (x_d − x_m)``; ``C x_d`` is filtered ahead of the run. Through the
 :class:`~rths.lab.backend.Backend` interface a sample's LVDT reading arrives with that
 sample's ``step``, so the feedback here acts on the previous reading (``K e^{−iω/fs}``,
@@ -18,10 +21,12 @@ compensator out gives the plant ``A`` at the test's own amplitudes.
 Hybrid drive levels
 -------------------
 Actuators the test hardly moves (Y1 with the exciter along x) would be identified with
-almost no coherence. Each actuator keeps the predicted spectral *shape* (floored at
-``floor_db`` below its peak so every in-band frequency is excited) but its RMS is raised to
-at least ``min_rms_ratio`` times the largest predicted actuator RMS. This is reported in
-``drive_rms_m``.
+almost no coherence, and a motion pattern seen only in the test's proportions cannot tell
+an actuator's own response from its neighbours'. The independent part keeps each
+actuator's predicted spectral *shape* (floored at ``floor_db`` below its peak so every
+in-band frequency is excited) with its RMS raised to at least ``min_rms_ratio`` times the
+largest predicted actuator RMS, before the ``independent_share`` scaling. The RMS of the
+whole drive is reported in ``drive_rms_m``.
 """
 
 from __future__ import annotations
@@ -33,12 +38,18 @@ import numpy as np
 import scipy.signal
 
 from rths.analysis.tracking import frf_metrics
-from rths.errors import BackendError, RthsError, StabilityError
+from rths.errors import BackendError, ConfigError, DataError, RthsError, StabilityError
 from rths.lab.backend import Backend
 from rths.signals.excitation import band_limited_noise, psd_noise
 from rths.signals.frf import FRFEstimate, coherence_matrix, estimate_frf
 from rths.transfer.compensation import Compensator, design_compensator
-from rths.transfer.iteration import fit_plant, hybrid_drive_psd, plant_from_tracking
+from rths.transfer.iteration import (
+    fit_plant,
+    hybrid_drive_psd,
+    plant_from_tracking,
+    predicted_test_motion,
+    spectrum_fit_weights,
+)
 
 __all__ = [
     "CompensationRun",
@@ -47,6 +58,7 @@ __all__ = [
     "drive_records",
     "identify_compensated",
     "lab_for_test",
+    "pool_plant_estimates",
     "run_compensation",
     "tracking_bounds",
     "tracking_test",
@@ -94,6 +106,7 @@ def drive_records(
     band_hz: float = 30.0,
     floor_db: float = 40.0,
     min_rms_ratio: float = 0.3,
+    independent_share: float = 0.2,
 ) -> np.ndarray:
     """Desired actuator displacements ``(n, n_act)`` for a tracking test (module notes)."""
     fs = backend.fs
@@ -109,7 +122,11 @@ def drive_records(
     psd = np.maximum(psd, psd.max(axis=0) * 10 ** (-floor_db / 10))
     rms = np.sqrt(np.trapezoid(psd, f, axis=0))
     rms = np.maximum(rms, min_rms_ratio * rms.max())
-    return psd_noise(n, f, psd, fs, rng, rms=rms)
+    independent = psd_noise(n, f, psd, fs, rng, rms=rms)
+    _, motion = predicted_test_motion(system, geometry, interface_height, n, fs, rng)
+    if motion.shape[1] != na:
+        raise BackendError(f"the predicted motion has {motion.shape[1]} actuators, rig {na}")
+    return motion + float(independent_share) * independent
 
 
 def tracking_test(
@@ -294,6 +311,43 @@ def tracking_bounds(test: TrackingTest, fs: float, hf_limit_db: float) -> dict:
     return out
 
 
+def pool_plant_estimates(estimates) -> tuple[np.ndarray, np.ndarray]:
+    """Combine plant estimates of several tests, ``[(A_k, γ²_k), …]`` on one grid.
+
+    Each ``A_k`` is weighted by its signal-to-noise ratio ``γ²/(1 − γ²)`` (the inverse of its
+    relative variance, up to the common number of averages); the pooled coherence is the
+    one of the summed SNR, ``SNR/(1 + SNR)``. Returns ``(A, γ²)``.
+    """
+    snr_sum = None
+    acc = None
+    for A, coh in estimates:
+        c = np.clip(np.asarray(coh, float), 0.0, 1.0 - 1e-9)
+        snr = c / (1.0 - c)
+        acc = snr * A if acc is None else acc + snr * A
+        snr_sum = snr if snr_sum is None else snr_sum + snr
+    if acc is None:
+        raise DataError("no plant estimates to pool")
+    safe = np.where(snr_sum > 0, snr_sum, 1.0)
+    A = np.where(snr_sum > 0, acc / safe, estimates[-1][0])
+    return A, snr_sum / (1.0 + snr_sum)
+
+
+def _fit_weighting(choice: str | None, system, geometry) -> str:
+    if choice is None:
+        return "test-spectrum" if system is not None and geometry is not None else "coherence"
+    if choice not in ("test-spectrum", "coherence"):
+        raise ConfigError(
+            f"unknown fit weighting {choice!r}; use 'test-spectrum' or 'coherence'",
+            where="compensation.fit_weighting",
+        )
+    if choice == "test-spectrum" and (system is None or geometry is None):
+        raise ConfigError(
+            "test-spectrum fit weights need the test's system and table geometry",
+            where="compensation.fit_weighting",
+        )
+    return choice
+
+
 def _meets(metrics: dict, mag_db: float, delay_ms: float) -> bool:
     return all(
         m["max_mag_err_db"] <= mag_db and abs(m["delay_ms"]) < delay_ms for m in metrics.values()
@@ -318,6 +372,8 @@ def run_compensation(
     hf_limit_db: float = 40.0,
     targets: tuple[float, float] = (1.0, 1.0),
     flat_rms: float = 0.02 * _IN,
+    fit_weighting: str | None = None,
+    spectrum_floor: float = 0.05,
     rng: np.random.Generator | None = None,
     progress: Callable[[str, int, int], None] | None = None,
 ) -> CompensationRun:
@@ -334,7 +390,10 @@ def run_compensation(
         Drive of every identification (module notes).
     iterations : int
         Maximum number of compensators designed (each replaces the previous one: the
-        compensator is divided out of the measured tracking and the plant refitted).
+        compensator is divided out of the measured tracking and the plant refitted). From
+        the second design on, the plant is the pooled estimate of all compensated tests so
+        far (:func:`pool_plant_estimates`): they drive the table at the same amplitudes, and
+        pooling halves the phase noise at the coupled modes after four tests.
     duration, settle : float
         Recorded length and discarded lead-in of each test (s).
     order, cutoff_hz, fit_band
@@ -343,6 +402,13 @@ def run_compensation(
         As :func:`rths.transfer.compensation.design_compensator`.
     targets : (dB, ms)
         Stop when every actuator is within ``±dB`` and ``|delay| < ms`` over 0–20 Hz.
+    fit_weighting : {"test-spectrum", "coherence"}, optional
+        Weight of each fit point: the coherence times the test's predicted spectrum share
+        (:func:`rths.transfer.iteration.spectrum_fit_weights`, with ``spectrum_floor``), or
+        the coherence alone. Default: ``"test-spectrum"`` when ``system`` and ``geometry`` are
+        given, else ``"coherence"``.
+    spectrum_floor : float
+        Uniform share of the test-spectrum weights (0–1).
     progress : callable(stage, advance, total), optional
         Progress callback for long steps (samples).
 
@@ -373,15 +439,25 @@ def run_compensation(
         cb = None if progress is None else (lambda k: progress(stage, k, n))
         return tracking_test(backend, comp, x_d, settle=n_set, nperseg=nperseg, progress=cb)
 
+    weighting = _fit_weighting(fit_weighting, system, geometry)
     unc = test(Compensator.identity(names, fs), "uncompensated")
     plant = unc.plant
     coh = unc.coherence
+    if weighting == "test-spectrum":
+        shape = spectrum_fit_weights(
+            system, geometry, interface_height, unc.freq, fit_band, floor=spectrum_floor
+        )
+    else:
+        shape = np.ones_like(coh)
     history: list = []
+    pooled: list = []  # plant estimates of the compensated tests (same amplitudes)
     comp = None
     final = unc
     for it in range(1, int(iterations) + 1):
         fits = [
-            _stable_fit(unc.freq, plant[:, i], coh[:, i], order, fit_band, cutoff_hz, nm)
+            _stable_fit(
+                unc.freq, plant[:, i], coh[:, i] * shape[:, i], order, fit_band, cutoff_hz, nm
+            )
             for i, nm in enumerate(names)
         ]
         try:
@@ -405,7 +481,8 @@ def run_compensation(
         )
         if _meets(final.metrics, *targets):
             break
-        plant, coh = final.plant, final.coherence
+        pooled.append((final.plant, final.coherence))
+        plant, coh = pool_plant_estimates(pooled)
     if comp is None:
         raise RthsError("no compensator was designed (iterations must be at least 1)")
     met = _meets(final.metrics, *targets)
@@ -422,6 +499,7 @@ def run_compensation(
             nm: {"max_mag_err_db": m["max_mag_err_db"], "delay_ms": m["delay_ms"]}
             for nm, m in unc.metrics.items()
         },
+        "fit_weighting": weighting,
         "identification_rms_m": dict(zip(names, map(float, final.drive_rms), strict=True)),
     }
     comp = Compensator(comp.names, comp.fs, comp.feedforward, comp.feedback_gain, comp.plants, info)
@@ -478,7 +556,8 @@ def compare_identification_drives(
             flat_rms=flat_rms,
             rng=rng,
             progress=None if progress is None else (lambda s, k, t: progress(f"flat {s}", k, t)),
-            **design,
+            # the source's flat identification: its fit is weighted by the coherence alone
+            **{**design, "fit_weighting": "coherence"},
         )
     except RthsError as exc:
         flat = None

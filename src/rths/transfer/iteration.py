@@ -30,7 +30,22 @@ origin sits ``h = fixture.interface_height`` below it, so the platen pose is ``�
 translation ``t − θ × (0, 0, h)``, and the actuator length changes are ``J Γ x``
 (:func:`rths.transfer.kinematics.linear_map`). With one exciter the motion is coherent, so
 each actuator's auto spectrum is ``|J Γ x|² G_uu`` (exact, not a sum of pose auto spectra).
-The actuators are then driven uncorrelated with these auto spectra.
+:func:`predicted_test_motion` is that motion itself as a record: a stage drive like the
+test's through ``J Γ x`` (FFT filtering), all actuators moving together in the test's own
+proportions and phases. Driving the table with it reproduces the tracking the coupled loop
+will see, actuator interaction under the test's motion pattern included; with independent
+drives of the same auto spectra the table measured about 1° less phase lead at the 1.6 Hz
+mode of the notional 6-DOF test than in the loop.
+
+Fit weights that follow the test (:func:`spectrum_fit_weights`)
+----------------------------------------------------------------
+A band-uniform least-squares fit spends its accuracy where the frequency grid is dense, i.e.
+at the top of the band, while the RTHS result is most sensitive to the tracking at the
+coupled modes, where the test moves the table most: a phase error of 1° at a mode with
+0.7 % damping changes its peak by several dB. The weight of a fit point is therefore the
+share of the predicted drive spectrum (above) in its frequency bin, averaged over the bin
+because the modes are narrower than the identification's resolution, plus a uniform floor
+so the rest of the band is not left free.
 """
 
 from __future__ import annotations
@@ -51,6 +66,8 @@ __all__ = [
     "hybrid_drive_psd",
     "plant_from_tracking",
     "pose_shift",
+    "predicted_test_motion",
+    "spectrum_fit_weights",
 ]
 
 
@@ -227,12 +244,24 @@ def hybrid_drive_psd(
         Interface coordinates for TPHS; default the geometry's driven DOFs.
     """
     from rths.analysis.planning import blwn_psd
+
+    freq = np.asarray(freq, float)
+    dl = _actuator_motion_per_stage(system, geometry, interface_height, freq, coupling)
+    ex = system.exciter
+    guu = blwn_psd(freq, ex.rms, ex.cutoff_hz, ex.order)
+    out = np.abs(dl) ** 2 * guu[:, None]
+    if not np.all(np.isfinite(out)):
+        raise StabilityError("TPHS prediction is not finite (the coupled loop is singular)")
+    return out
+
+
+def _actuator_motion_per_stage(system, geometry, interface_height, freq, coupling=None):
+    """``J Γ x`` (n_freq, n_act): TPHS actuator-length motion per unit stage displacement."""
     from rths.analysis.substructuring import tphs
     from rths.models.structural import POSE_NAMES
     from rths.models.substructures import substructure_frfs
     from rths.transfer.kinematics import linear_map
 
-    freq = np.asarray(freq, float)
     dofs = list(geometry.dofs)
     coords = [POSE_NAMES[d] for d in dofs] if coupling is None else coupling
     fr = substructure_frfs(system, freq, coords)
@@ -241,10 +270,103 @@ def hybrid_drive_psd(
     for j, name in enumerate(fr.interface):
         S[POSE_NAMES.index(name), j] = 1.0
     J = linear_map(geometry) @ pose_shift(interface_height) @ S  # (n_act, r)
-    ex = system.exciter
-    guu = blwn_psd(freq, ex.rms, ex.cutoff_hz, ex.order)
     dl = x @ J.T
-    out = np.abs(dl) ** 2 * guu[:, None]
-    if not np.all(np.isfinite(out)):
+    if not np.all(np.isfinite(dl)):
         raise StabilityError("TPHS prediction is not finite (the coupled loop is singular)")
-    return out
+    return dl
+
+
+def predicted_test_motion(
+    system,
+    geometry,
+    interface_height: float,
+    n_samples: int,
+    fs: float,
+    rng: np.random.Generator,
+    f_max: float = 60.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The actuator motion TPHS predicts for one random record of the test (module notes).
+
+    Parameters
+    ----------
+    system, geometry, interface_height
+        As :func:`hybrid_drive_psd`.
+    n_samples : int
+    fs : float
+        Sample rate (Hz).
+    rng : numpy.random.Generator
+        Source of the stage drive (band-limited white noise of the system's exciter).
+    f_max : float
+        The prediction is evaluated up to here (Hz) and zero above.
+
+    Returns
+    -------
+    stage : (n_samples,) m
+        The stage displacement the motion belongs to.
+    motion : (n_samples, n_act) m
+        Actuator-length changes (circular FFT filtering of ``stage``).
+    """
+    from rths.signals.excitation import band_limited_noise
+
+    n = int(n_samples)
+    if n < 16:
+        raise DataError(f"a test motion needs at least 16 samples, got {n}")
+    ex = system.exciter
+    stage = band_limited_noise(n, fs, ex.cutoff_hz, ex.rms, rng, 1, ex.order)[:, 0]
+    fr = np.fft.rfftfreq(n, 1.0 / fs)
+    keep = (fr > 0) & (fr <= f_max)
+    dl = _actuator_motion_per_stage(system, geometry, interface_height, fr[keep])
+    spec = np.zeros((fr.size, dl.shape[1]), complex)
+    spec[keep] = np.fft.rfft(stage)[keep, None] * dl
+    return stage, np.fft.irfft(spec, n, axis=0)
+
+
+def spectrum_fit_weights(
+    system,
+    geometry,
+    interface_height: float,
+    freq: np.ndarray,
+    band: tuple[float, float],
+    floor: float = 0.05,
+    points_per_bin: int = 32,
+) -> np.ndarray:
+    """Per-actuator fit weights that follow the test's predicted spectrum (module notes).
+
+    Parameters
+    ----------
+    system, geometry, interface_height
+        As :func:`hybrid_drive_psd`.
+    freq : (n_freq,) Hz
+        The identification's uniform frequency grid (bin centres).
+    band : (lo, hi) Hz
+        Fitting band; weights are zero outside it.
+    floor : float
+        Share of the weight spread uniformly over the band, ``0 ≤ floor ≤ 1``.
+    points_per_bin : int
+        Sub-grid used to average the predicted spectrum over each bin.
+
+    Returns
+    -------
+    (n_freq, n_act) array
+        Non-negative; in the band each column sums to one: ``(1 − floor) p/Σp + floor/n``
+        with ``p`` the bin-averaged predicted PSD and ``n`` the number of bins in the band.
+    """
+    freq = np.asarray(freq, float)
+    if freq.ndim != 1 or freq.size < 2:
+        raise DataError("spectrum_fit_weights needs a frequency grid of at least two lines")
+    if not 0.0 <= floor <= 1.0:
+        raise DataError(f"floor must be within [0, 1], got {floor}")
+    df = float(freq[1] - freq[0])
+    sel = (freq >= band[0]) & (freq <= band[1]) & (freq > 0)
+    if not sel.any():
+        raise DataError(f"no frequency lines in the fitting band {band} Hz")
+    m = int(points_per_bin)
+    offsets = (np.arange(m) + 0.5) / m - 0.5
+    sub = np.maximum(freq[sel][:, None] + df * offsets[None, :], 1e-6 * df)
+    psd = hybrid_drive_psd(system, geometry, interface_height, sub.ravel())
+    p = psd.reshape(sub.shape[0], m, -1).mean(axis=1)  # (n_band, n_act)
+    total = p.sum(axis=0)
+    share = np.where(total > 0, p / np.where(total > 0, total, 1.0), 1.0 / p.shape[0])
+    w = np.zeros((freq.size, p.shape[1]))
+    w[sel] = (1.0 - floor) * share + floor / p.shape[0]
+    return w
