@@ -4,8 +4,8 @@ A uniaxial RTHS test on the noiseless linear virtual lab is run offline; the Wel
 the total lateral virtual ground force in the steady window is compared with
 ``|O (I + P Â N)⁻¹ P_i|² G_ss`` where ``G_ss`` is the measured PSD of the very stage drive
 of the run (same segments, same window) and ``Â`` is built analytically: the actuator
-model × the I/O delay (the loop's ZOH steps cancel to first order: the command computed
-at tick ``k`` is the numerical model's pose at ``t_{k+1}``, held from ``t_{k+d}``).
+model × the I/O delay × the command hold's half sample (the command computed at tick ``k``
+is the numerical model's pose at ``t_k``, its mid-interval output, held from ``t_{k+d}``).
 
 The comparison is made at the coupled system's in-plane modes. (The lateral-only loop also
 has two very lightly damped poles of its own, near 2.27 and 6.06 Hz, whose peak heights
@@ -51,7 +51,7 @@ def test_offline_loop_matches_the_tphs_prediction_at_the_resonances(tmp_path):
     assert fr.P.shape[1:] == (1, 1)
     s_ = 2j * np.pi * f
     act = WN**2 / (s_**2 + 1.4 * WN * s_ + WN**2)
-    A_act = act * np.exp(-s_ * s.backend.io_delay / fs)
+    A_act = act * np.exp(-s_ * (s.backend.io_delay + 0.5) / fs)
     Jq = s.setup.J @ s.setup.Gq  # actuator X1 per unit interface tx
     A_hat = np.linalg.pinv(Jq) @ (A_act[:, None, None] * Jq[None])  # (nf, 1, 1)
     gx = [list(s.system.ground_names).index(f"G{i}x") for i in range(1, 5)]

@@ -241,10 +241,14 @@ def compare_run(
     t_rths = np.abs(est.H[:, 0, 0]) ** 2 * smooth_drive
     t_ref = np.abs(est.H[:, 1, 0]) ** 2 * smooth_drive
     resonances = []
+    t_test = p_test / p_drive * smooth_drive
     for m in plane_modes(system, hi):
         f_ref, v_ref = peak_near(f, t_ref, m.freq_hz)
-        f_rt, v_rt = peak_near(f, t_rths, f_ref, rel=0.08)
-        f_tc, v_tc = peak_near(f, p_test / p_drive * smooth_drive, f_rt, rel=0.03)
+        # the run's peak is looked for where its own coupling puts the mode: a test that
+        # couples part of the interface (lateral only) can move it well away from the
+        # full system's
+        f_tc, v_tc = peak_near(f, t_test, m.freq_hz, rel=0.2)
+        f_rt, v_rt = peak_near(f, t_rths, f_tc, rel=0.05)
         k = int(np.argmin(np.abs(f - f_ref)))
         resonances.append(
             {
@@ -271,7 +275,7 @@ def compare_run(
         pred = tphs(fm.P, fm.N, fm.Pi, fm.O, A_hat=A_pose).output
         p_meas = np.abs((S_g @ pred)[:, 0, 0]) ** 2 * smooth_drive
         for r in resonances:
-            _, v = peak_near(fa, p_meas, r["f_ref_hz"], rel=0.08)
+            _, v = peak_near(fa, p_meas, r["f_rths_hz"], rel=0.05)
             _, v_ref = peak_near(f, t_ref, r["f_ref_hz"])
             r["pred_with_measured_ahat_err_db"] = float(_db(v) - _db(v_ref))
     except DataError:
