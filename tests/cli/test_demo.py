@@ -13,8 +13,10 @@ from rths.io.jsonfile import to_json
 
 @pytest.mark.slow
 def test_short_demo_produces_the_report_with_sane_numbers(tmp_path):
+    # the compensation keeps the example's 48 s tests: the six hybrid drives share one
+    # coherent part, and the per-actuator estimates get noisy with much shorter records
     summary = run_demo(
-        bundled_example("6dof"), tmp_path, duration_s=40.0, compensation_duration_s=16.0,
+        bundled_example("6dof"), tmp_path, duration_s=40.0, compensation_duration_s=48.0,
         say=lambda *_: None, progress=False,
     )  # fmt: skip
     assert json.loads(to_json(summary)) == json.loads((tmp_path / "summary.json").read_text())

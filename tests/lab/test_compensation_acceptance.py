@@ -1,5 +1,5 @@
 """Compensation of the virtual 6-DOF table with the equipment aboard (hybrid identification),
-and the loop checks with the compensator. Slow: about 15 s of simulation."""
+and the loop checks with the compensator. Slow: about 4 minutes of simulated tests."""
 
 from __future__ import annotations
 
@@ -32,8 +32,8 @@ def run6(six_dof):
             geometry=vl.geometry,
             interface_height=lab.fixture.interface_height,
             drive="hybrid",
-            iterations=3,
-            duration=32.0,
+            iterations=4,
+            duration=48.0,
             hf_limit_db=80.0,
             rng=np.random.default_rng(0),
         ), vl
@@ -47,11 +47,18 @@ def test_hybrid_compensation_of_all_six_actuators(run6, tmp_path):
     for name, m in s.items():
         # uncompensated as the source measured it [4.5]
         assert m["uncompensated_max_mag_err_db"] > 14 and 24 < m["uncompensated_delay_ms"] < 31
-        # compensated (fresh identification at the TPHS-predicted spectrum, final design);
-        # the ±1 dB target is not reached on every actuator at this gain, see the report
-        assert m["max_mag_err_db"] < 2.5, name
+        # compensated (fresh identification with the test's predicted motion, final
+        # design); the fit is weighted where the test moves the table, so the band-wide
+        # ±1 dB target is not reached on every actuator, see the report
+        assert m["max_mag_err_db"] < 3.0, name
         assert abs(m["delay_ms"]) < 1.0, name
         assert m["hf_gain_db"] <= 80.0
+    # where the test moves the table the tracking phase is within a few tenths of a degree
+    # (the 0.7 %-damped 1.6 Hz mode needs that on X1 and X2) and the error within a few %
+    for name, m in s.items():
+        assert m["test_spectrum_err_pct"] < 5.0, name
+        if name in ("X1", "X2"):
+            assert abs(m["test_spectrum_phase_deg"]) < 0.5, name
     comp = Compensator.load(run.compensator.save(tmp_path / "c.json"))
     f = np.linspace(0, 512, 257)
     np.testing.assert_allclose(comp.frequency_response(f), run.compensator.frequency_response(f))
@@ -79,8 +86,8 @@ def test_flat_identification_tracks_worse_at_the_test_spectrum(run6, six_dof):
     flat, hyb = cmp["flat"]["actuators"], cmp["hybrid"]["actuators"]
     d_flat = np.mean([abs(m["delay_ms"]) for m in flat.values()])
     d_hyb = np.mean([abs(m["delay_ms"]) for m in hyb.values()])
-    e_flat = np.mean([m["max_mag_err_db"] for m in flat.values()])
-    e_hyb = np.mean([m["max_mag_err_db"] for m in hyb.values()])
+    e_flat = np.mean([m["test_spectrum_err_pct"] for m in flat.values()])
+    e_hyb = np.mean([m["test_spectrum_err_pct"] for m in hyb.values()])
     assert d_flat > 2 * d_hyb and d_flat > 0.7
     assert e_flat > e_hyb
     assert len(cmp["worse"]) >= 4

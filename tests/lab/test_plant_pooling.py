@@ -49,3 +49,20 @@ def test_pooled_estimate_scatters_less_than_the_best_single_test():
 def test_nothing_to_pool_is_an_error():
     with pytest.raises(DataError):
         pool_plant_estimates([])
+
+
+def test_spectrum_tracking_of_a_constant_lead_is_that_lead():
+    from rths.lab.compensation_run import TrackingTest, spectrum_tracking
+
+    f = np.linspace(0, 20, 81)
+    phi = np.deg2rad([0.5, -2.0])
+    T = np.exp(1j * phi)[None, :] * np.ones((f.size, 1))
+    T[0] = 5.0  # a bad bin the weights ignore
+    w = np.zeros((f.size, 2))
+    w[10:20] = 0.1
+    test = TrackingTest(f, T, np.ones_like(f[:, None] * [1, 1]), T, {"X1": {}, "X2": {}},
+                        np.ones(2), np.ones(2))  # fmt: skip
+    out = spectrum_tracking(test, w)
+    assert out["X1"]["test_spectrum_phase_deg"] == pytest.approx(0.5)
+    assert out["X2"]["test_spectrum_phase_deg"] == pytest.approx(-2.0)
+    assert out["X2"]["test_spectrum_err_pct"] == pytest.approx(100 * 2 * np.sin(phi[1] / 2) * -1)

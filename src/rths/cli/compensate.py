@@ -167,10 +167,16 @@ def compensate_command(
         emit_json(result)
     else:
         for n, m in result["actuators"].items():
+            where = ""
+            if "test_spectrum_err_pct" in m:
+                where = (
+                    f"; where the test moves it {m['test_spectrum_err_pct']:.1f} % / "
+                    f"{m['test_spectrum_phase_deg']:+.2f}°"
+                )
             typer.echo(
                 f"{n}: {m['max_mag_err_db']:.2f} dB, {m['delay_ms']:.2f} ms (uncompensated "
                 f"{m['uncompensated_max_mag_err_db']:.1f} dB, {m['uncompensated_delay_ms']:.1f} "
-                f"ms), |C| up to Nyquist {m['hf_gain_db']:.1f} dB"
+                f"ms){where}, |C| up to Nyquist {m['hf_gain_db']:.1f} dB"
             )
         typer.echo(
             f"best any FIR feedforward reaches at {hf_limit:g} dB (from the uncompensated "

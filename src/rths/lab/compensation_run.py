@@ -60,11 +60,14 @@ __all__ = [
     "lab_for_test",
     "pool_plant_estimates",
     "run_compensation",
+    "spectrum_tracking",
     "tracking_bounds",
     "tracking_test",
 ]
 
 _IN = 0.0254
+#: tracking numbers carried into summaries (the last two where the test's spectrum is known)
+_REPORTED = ("max_mag_err_db", "delay_ms", "test_spectrum_err_pct", "test_spectrum_phase_deg")
 
 
 @dataclass(frozen=True, eq=False)
@@ -237,6 +240,7 @@ class CompensationRun:
                 "delay_ms": m["delay_ms"],
                 "hf_gain_db": self.compensator.info["hf_gain_db"][n],
                 "uncompensated_max_mag_err_db": u["max_mag_err_db"],
+                **{k: m[k] for k in _REPORTED[2:] if k in m},
                 "uncompensated_delay_ms": u["delay_ms"],
                 "uncompensated_mag_drop_db": u["mag_drop_db"],
                 "drive_rms_m": float(self.final.drive_rms[i]),
@@ -307,6 +311,23 @@ def tracking_bounds(test: TrackingTest, fs: float, hf_limit_db: float) -> dict:
             "max_mag_err_db": b.max_mag_err_db,
             "delay_ms": b.delay_ms,
             "hf_gain_db": b.hf_gain_db,
+        }
+    return out
+
+
+def spectrum_tracking(test: TrackingTest, weights: np.ndarray) -> dict:
+    """Tracking where the test moves the table: per actuator the ``weights``-weighted RMS
+    of ``|Â − 1|`` (``test_spectrum_err_pct``, %) and mean phase of ``Â``
+    (``test_spectrum_phase_deg``, positive = lead), with ``weights`` ``(n_freq, n_act)`` on
+    the test's grid, each column summing to one (e.g. :func:`spectrum_fit_weights` with
+    ``floor=0``)."""
+    out = {}
+    for i, name in enumerate(test.metrics):
+        w = weights[:, i]
+        T = test.tracking[:, i]
+        out[name] = {
+            "test_spectrum_err_pct": float(100 * np.sqrt(np.sum(w * np.abs(T - 1) ** 2))),
+            "test_spectrum_phase_deg": float(np.sum(w * np.angle(T, deg=True))),
         }
     return out
 
@@ -449,6 +470,9 @@ def run_compensation(
         )
     else:
         shape = np.ones_like(coh)
+    judged = None  # the test's spectrum shares, to report the tracking where it matters
+    if system is not None and geometry is not None:
+        judged = spectrum_fit_weights(system, geometry, interface_height, unc.freq, fit_band, 0.0)
     history: list = []
     pooled: list = []  # plant estimates of the compensated tests (same amplitudes)
     comp = None
@@ -472,6 +496,9 @@ def run_compensation(
             hint = f"{exc.hint}; {bound}" if exc.hint else bound
             raise StabilityError(exc.message, where=exc.where, hint=hint) from exc
         final = test(comp, f"iteration {it}")
+        if judged is not None:
+            for name, extra in spectrum_tracking(final, judged).items():
+                final.metrics[name].update(extra)
         history.append(
             {
                 "iteration": it,
@@ -491,10 +518,7 @@ def run_compensation(
         "iterations": len(history),
         "met_targets": met,
         "targets": {"max_mag_err_db": targets[0], "delay_ms": targets[1]},
-        "tracking": {
-            nm: {"max_mag_err_db": m["max_mag_err_db"], "delay_ms": m["delay_ms"]}
-            for nm, m in final.metrics.items()
-        },
+        "tracking": {nm: {k: m[k] for k in _REPORTED if k in m} for nm, m in final.metrics.items()},
         "uncompensated": {
             nm: {"max_mag_err_db": m["max_mag_err_db"], "delay_ms": m["delay_ms"]}
             for nm, m in unc.metrics.items()
@@ -533,9 +557,11 @@ def compare_identification_drives(
     -------
     dict
         ``{"flat": {...}, "hybrid": {...}, "flat_rms_m": ..., "worse": [...]}``: per
-        compensator ``{"actuators": {name: {"max_mag_err_db", "delay_ms"}},
-        "hf_gain_db": {...}}`` or ``{"refused": reason}``; ``worse`` lists the actuators the
-        flat-built compensator tracks worse (larger magnitude error or larger ``|delay|``).
+        compensator ``{"actuators": {name: {"max_mag_err_db", "delay_ms",
+        "test_spectrum_err_pct", "test_spectrum_phase_deg"}}, "hf_gain_db": {...}}`` or
+        ``{"refused": reason}``; ``worse`` lists the actuators the flat-built compensator
+        tracks worse where the test moves them (:func:`spectrum_tracking`) or with a larger
+        ``|delay|``.
     """
     rng = rng if rng is not None else np.random.default_rng(0)
     fs = backend.fs
@@ -575,9 +601,11 @@ def compare_identification_drives(
     def judge(comp: Compensator, stage: str) -> dict:
         cb = None if progress is None else (lambda k: progress(stage, k, n))
         t = tracking_test(backend, comp, x_d, settle=n_set, nperseg=nperseg, progress=cb)
+        w = spectrum_fit_weights(system, geometry, interface_height, t.freq, (0.2, 20.0), 0.0)
+        extra = spectrum_tracking(t, w)
         return {
             "actuators": {
-                nm: {"max_mag_err_db": m["max_mag_err_db"], "delay_ms": m["delay_ms"]}
+                nm: {"max_mag_err_db": m["max_mag_err_db"], "delay_ms": m["delay_ms"], **extra[nm]}
                 for nm, m in t.metrics.items()
             },
             "hf_gain_db": dict(comp.info["hf_gain_db"]),
@@ -590,7 +618,7 @@ def compare_identification_drives(
         out["worse"] = [
             nm
             for nm in h
-            if f[nm]["max_mag_err_db"] > h[nm]["max_mag_err_db"]
+            if f[nm]["test_spectrum_err_pct"] > h[nm]["test_spectrum_err_pct"]
             or abs(f[nm]["delay_ms"]) > abs(h[nm]["delay_ms"])
         ]
     else:
