@@ -13,7 +13,7 @@ from pathlib import Path
 
 import typer
 
-from rths.cli._common import ensure_out_dir, user_errors
+from rths.cli._common import ensure_out_dir, resonance_line, user_errors
 
 __all__ = ["bundled_example", "register", "run_demo"]
 
@@ -149,9 +149,12 @@ def run_demo(
         facts.append(("RMS error vs full-system test, band (dB)", run_summary["rms_err_db"]))
     tables = [
         (
-            "Resonances: RTHS and Darby against the full-system reference test",
-            ["mode", "f ref (Hz)", "f RTHS (Hz)", "RTHS error (dB)", "Darby error (dB)"],
-            [[r["shape"], r["f_ref_hz"], r["f_rths_hz"], r["err_db"], r["darby_err_db"]]
+            "Resonances: RTHS and Darby against the full-system reference test, and RTHS "
+            "against what the test's own coupling predicts",
+            ["mode", "f ref (Hz)", "f RTHS (Hz)", "RTHS error (dB)", "Darby error (dB)",
+             "f own coupling (Hz)", "RTHS vs own coupling (dB)"],
+            [[r["shape"], r["f_ref_hz"], r["f_rths_hz"], r["err_db"], r["darby_err_db"],
+              r["f_coupling_pred_hz"], r["err_vs_coupling_pred_db"]]
              for r in run_summary.get("resonances", [])],
         ),
         (
@@ -206,10 +209,7 @@ def demo_command(
             "neutral). The compensation of this case is not accurate enough for its loop."
         )
     for r in run.get("resonances") or []:
-        typer.echo(
-            f"  {r['shape']:>22}: ref {r['f_ref_hz']:.3f} Hz, RTHS {r['f_rths_hz']:.3f} Hz, "
-            f"{r['err_db']:+.2f} dB (Darby {r['darby_err_db']:+.1f} dB)"
-        )
+        typer.echo(resonance_line(r))
     if run.get("rms_err_db") is not None:
         typer.echo(f"  RMS error over the band: {run['rms_err_db']:.2f} dB")
     typer.echo(f"report: {Path(out) / 'index.html'}")

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from rths.cli._common import emit_json, ensure_out_dir, user_errors
+from rths.cli._common import emit_json, ensure_out_dir, resonance_line, user_errors
 
 __all__ = ["ProgressBar", "load_compensator", "register"]
 
@@ -97,10 +97,7 @@ def run_command(
         state = f"aborted ({o.abort_reason}, {o.abort_channel})" if o.aborted else "finished"
         typer.echo(f"run {state}; record {result.record}; report {out / 'index.html'}")
         for r in summary.get("resonances", []):
-            typer.echo(
-                f"  {r['shape']:>22}: {r['f_ref_hz']:.3f} Hz ref, {r['f_rths_hz']:.3f} Hz RTHS, "
-                f"{r['err_db']:+.2f} dB (Darby {r['darby_err_db']:+.1f} dB)"
-            )
+            typer.echo(resonance_line(r))
         if "rms_err_db" in summary:
             typer.echo(f"  RMS error over the band: {summary['rms_err_db']:.2f} dB")
 

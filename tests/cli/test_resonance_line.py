@@ -1,0 +1,25 @@
+"""The one-line resonance summary of ``rths run`` and ``rths demo``."""
+
+from __future__ import annotations
+
+from rths.cli._common import resonance_line
+
+BASE = {
+    "shape": "in-phase lateral",
+    "f_ref_hz": 2.005,
+    "f_rths_hz": 2.266,
+    "err_db": 2.38,
+    "darby_err_db": -26.2,
+    "err_vs_coupling_pred_db": 0.5,
+}
+
+
+def test_a_mode_the_test_coupling_moves_is_also_judged_against_that_coupling():
+    line = resonance_line({**BASE, "f_coupling_pred_hz": 2.267})
+    assert "ref 2.005 Hz, RTHS 2.266 Hz, +2.38 dB (Darby -26.2 dB)" in line
+    assert line.endswith("its own coupling predicts 2.267 Hz, RTHS +0.50 dB from it")
+
+
+def test_a_mode_the_coupling_leaves_in_place_reads_against_the_reference_only():
+    line = resonance_line({**BASE, "f_rths_hz": 2.006, "f_coupling_pred_hz": 2.010})
+    assert line.endswith("(Darby -26.2 dB)")
