@@ -13,6 +13,7 @@ is one ``error:`` line and exit 2.
 from __future__ import annotations
 
 import json
+import os
 import signal
 import sys
 from pathlib import Path
@@ -41,7 +42,11 @@ def lab_server_command(
     ),
     as_json: bool = typer.Option(False, "--json", help="Print each event as a JSON line."),
     cpu: int = typer.Option(
-        None, "--cpu", min=0, help="With --realtime: the core of the clock (default the last)."
+        None,
+        "--cpu",
+        min=0,
+        help="With --realtime: the core of the clock (default the first; a host's real-time "
+        "loop takes the last).",
     ),
     lockstep: bool = typer.Option(
         False, "--lockstep", help="Each tick waits for the host's command (a slow hybrid test)."
@@ -102,6 +107,8 @@ def lab_server_command(
             from rths.rtloop.realtime import RealtimeRequest
             from rths.rtloop.realtime import realtime as realtime_scheduling
 
+            if cpu is None:  # the host's --realtime loop takes the last core
+                cpu = min(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
             with realtime_scheduling(RealtimeRequest(cpu=cpu)) as grant:
                 if grant.message():
                     print(grant.message(), file=sys.stderr, flush=True)

@@ -193,6 +193,7 @@ def tracking_test(
             xm[k] = last
             if progress is not None and ((k + 1) % chunk == 0 or k + 1 == n):
                 progress(stage, k + 1, n)
+        backend.end_exchange()  # a rig on its own clock (a lab controller) stops here
     else:
         u = ff
         inputs[:, ic] = u

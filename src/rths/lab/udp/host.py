@@ -28,6 +28,8 @@ While the link is idle (open, not exchanging) a thread sends heartbeats every
 
 from __future__ import annotations
 
+import gc
+import os
 import secrets
 import socket
 import threading
@@ -73,7 +75,12 @@ class LinkSettings:
     ``timeout_s``: no sample this long while exchanging is an error; ``connect_timeout_s``:
     the handshake and the first sample of an exchange; ``heartbeat_s``: heartbeat period
     while idle; ``loss_tolerance``, ``loss_window``, ``max_consecutive_lost``: lost samples
-    the loop survives (module notes).
+    the loop survives (module notes). ``realtime``: while the backend drives the exchange
+    itself (:meth:`UdpBackend.run_block`, :meth:`UdpBackend.step`: identification and
+    tracking tests), its thread runs ``SCHED_FIFO`` on the last core where the system
+    allows it (as ``rths run --paced --realtime`` does for the loop), and back as it was
+    when the exchange is over; an ordinary thread on a busy machine is preempted for tens
+    of ms and the controller holds commands (or its watchdog trips).
     """
 
     timeout_s: float = 0.05
@@ -82,11 +89,14 @@ class LinkSettings:
     loss_tolerance: float = 0.05
     loss_window: int = 1024
     max_consecutive_lost: int = 8
+    realtime: bool = True
 
     @classmethod
     def from_config(cls, cfg) -> LinkSettings:
-        """The settings of a :class:`~rths.io.config_lab.UdpLabConfig`."""
-        return cls(**{k: getattr(cfg, k) for k in cls.__dataclass_fields__})
+        """The settings of a :class:`~rths.io.config_lab.UdpLabConfig` (a field it does not
+        have keeps its default here)."""
+        fields = cls.__dataclass_fields__
+        return cls(**{k: getattr(cfg, k) for k in fields if hasattr(cfg, k)})
 
 
 class _Busy(Exception):
@@ -120,6 +130,9 @@ class UdpBackend(Backend):
         self._beat_thread: threading.Thread | None = None
         self._beat_stop = threading.Event()
         self._idle = threading.Event()
+        self._gc_held = False
+        self._rt_undo: tuple | None = None
+        self._rt_refused: str | None = None
         self._rbuf = bytearray(MAX_DATAGRAM)
         self._k = 0
         self._reset_counters()
@@ -445,7 +458,7 @@ class UdpBackend(Backend):
             except Exception:
                 return
             self._quiet_send(msg, 3)
-        self._idle.set()
+        self._exchange_over()
 
     def close(self) -> None:
         """End the exchange, say ``BYE`` (the controller ramps to neutral if it is not
@@ -461,7 +474,7 @@ class UdpBackend(Backend):
         if self._session:
             self._quiet_send(self._header_only(Msg.BYE), 2)
         self._beat_stop.set()
-        self._idle.set()
+        self._exchange_over()
         if self._beat_thread is not None:
             self._beat_thread.join(timeout=2.0)
             self._beat_thread = None
@@ -472,9 +485,59 @@ class UdpBackend(Backend):
         super().close()
 
     # -- the exchange ---------------------------------------------------------------------
+    def _exchange_begins(self) -> None:
+        """Park the heartbeat and hold the garbage collector off until the exchange is
+        over: a full collection of a loaded interpreter takes 50–100 ms, longer than a
+        controller's watchdog (the objects alive now are frozen, so nothing is lost)."""
+        self._idle.clear()
+        if not self._gc_held and gc.isenabled():
+            gc.freeze()
+            gc.disable()
+            self._gc_held = True
+
+    def _exchange_over(self) -> None:
+        """Wake the heartbeat; the garbage collector runs again (if it ran before); the
+        thread's scheduling is back as it was (:meth:`_own_loop_realtime`)."""
+        self._idle.set()
+        if self._gc_held:
+            self._gc_held = False
+            gc.unfreeze()
+            gc.enable()
+        if self._rt_undo is not None:
+            affinity, policy, param = self._rt_undo
+            self._rt_undo = None
+            try:
+                os.sched_setscheduler(0, policy, param)
+                os.sched_setaffinity(0, affinity)
+            except (OSError, AttributeError):
+                pass
+
+    def _own_loop_realtime(self) -> None:
+        """The backend drives the exchange itself: its thread to ``SCHED_FIFO`` on the last
+        core for the exchange (``settings.realtime``; a thread already ``SCHED_FIFO``, a
+        clock's, is left alone). A refusal is noted once in :meth:`link_stats`."""
+        if not self.settings.realtime or self._rt_undo is not None:
+            return
+        try:
+            policy = os.sched_getscheduler(0)
+            if policy == os.SCHED_FIFO:
+                return
+            param = os.sched_getparam(0)
+            affinity = os.sched_getaffinity(0)
+            prio = min(80, os.sched_get_priority_max(os.SCHED_FIFO))
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+        except (OSError, AttributeError) as exc:
+            self._rt_refused = f"SCHED_FIFO refused ({exc})"
+            return
+        self._rt_undo = (affinity, policy, param)
+        try:
+            os.sched_setaffinity(0, {max(affinity)})
+        except OSError:
+            pass
+
     def _start(self) -> None:
         """``START`` at sample ``self._k`` (repeated every 50 ms) until its ``SAMPLE``."""
-        self._idle.clear()
+        self._exchange_begins()
         k = self._k
         self._ahead.clear()
         start = self._header_only(Msg.START, sample=k)
@@ -493,14 +556,14 @@ class UdpBackend(Backend):
                         self._exchanging = True
                         return
                 if time.perf_counter_ns() >= end:
-                    self._idle.set()
+                    self._exchange_over()
                     raise BackendError(
                         f"the controller did not start the exchange within "
                         f"{self.settings.connect_timeout_s:g} s",
                         where=self.where,
                     )
         except _Gone:
-            self._idle.set()
+            self._exchange_over()
             raise self._gone() from None
 
     def _gone(self) -> BackendError:
@@ -699,10 +762,13 @@ class UdpBackend(Backend):
             raise self._gone() from None
         finally:
             self._ahead.clear()
-            self._idle.set()
+            self._exchange_over()
 
     def step(self, inputs: np.ndarray) -> np.ndarray:
-        """One exchange: the outputs of the next sample, then ``inputs`` as its command."""
+        """One exchange: the outputs of the next sample, then ``inputs`` as its command
+        (the first of an exchange takes real-time scheduling, ``LinkSettings.realtime``)."""
+        if not self._exchanging:
+            self._own_loop_realtime()
         y = self.read_sample()
         self.write_sample(inputs)
         return y
@@ -715,6 +781,7 @@ class UdpBackend(Backend):
             a = a[None, :]
         out = np.empty((a.shape[0], len(self.outputs)))
         flags = np.zeros(a.shape[0], np.int64)
+        self._own_loop_realtime()
         try:
             for k in range(a.shape[0]):
                 out[k] = self.read_sample()
@@ -742,6 +809,7 @@ class UdpBackend(Backend):
             "rtt_us": self.rtt_us,
             "clock_offset_ns": self.clock_offset_ns,
             "shared_clock": self.shared_clock,
+            **({"realtime_refused": self._rt_refused} if self._rt_refused else {}),
         }
 
 

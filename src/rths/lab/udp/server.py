@@ -30,6 +30,7 @@ the outputs, the truth values and the counters. Every state change is an event
 from __future__ import annotations
 
 import collections
+import gc
 import socket
 import threading
 import time
@@ -192,6 +193,11 @@ class LabServer:
             self._stop = stop
         self.backend.open()
         self._prime()
+        # no garbage collection while serving: a full collection stalls the clock for tens
+        # of ms; what is alive now is frozen, and a tick allocates nothing cyclic
+        gc_was_on = gc.isenabled()
+        gc.freeze()
+        gc.disable()
         self.ready.set()
         self._event(
             "listen",
@@ -213,6 +219,9 @@ class LabServer:
                     self._wait_idle()
         finally:
             self._event("stop", "the server stops")
+            gc.unfreeze()
+            if gc_was_on:
+                gc.enable()
             try:
                 self.backend.close()
             finally:
