@@ -121,7 +121,10 @@ def test_one_percent_packet_loss_completes_with_the_counts_recorded(server, tmp_
         result = _run(proxy.url, tmp_path / "loss.h5")
     finally:
         proxy.close()
-    assert not result.outcome.aborted, result.outcome.end
+    assert not result.outcome.aborted, (
+        result.outcome.end,
+        result.outcome.extra.get("backend_error"),
+    )
     link = result.outcome.extra["link"]
     assert proxy.counts["dropped"] > 0
     # every dropped SAMPLE is a lost sample on the host; a dropped COMMAND a missed one

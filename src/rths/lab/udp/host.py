@@ -41,6 +41,7 @@ import numpy as np
 
 from rths.errors import BackendError
 from rths.lab.backend import Backend, BlockResult, Channel
+from rths.lab.udp import fastio
 from rths.lab.udp.protocol import (
     CONTROLLER_COUNTERS,
     HEADER,
@@ -80,7 +81,9 @@ class LinkSettings:
     tracking tests), its thread runs ``SCHED_FIFO`` on the last core where the system
     allows it (as ``rths run --paced --realtime`` does for the loop), and back as it was
     when the exchange is over; an ordinary thread on a busy machine is preempted for tens
-    of ms and the controller holds commands (or its watchdog trips).
+    of ms and the controller holds commands (or its watchdog trips). ``compiled_io``: the
+    ordinary sample is received by compiled code (:mod:`rths.lab.udp.fastio`, where the
+    platform has it; compiled once per process when a session opens).
     """
 
     timeout_s: float = 0.05
@@ -90,6 +93,7 @@ class LinkSettings:
     loss_window: int = 1024
     max_consecutive_lost: int = 8
     realtime: bool = True
+    compiled_io: bool = True
 
     @classmethod
     def from_config(cls, cfg) -> LinkSettings:
@@ -133,7 +137,12 @@ class UdpBackend(Backend):
         self._gc_held = False
         self._rt_undo: tuple | None = None
         self._rt_refused: str | None = None
-        self._rbuf = bytearray(MAX_DATAGRAM)
+        # the receive buffer, shared with the compiled receive (rths.lab.udp.fastio)
+        self._rx = fastio.rx_buffers(MAX_DATAGRAM)
+        self._rbuf = self._rx["buf"]
+        self._pending_n: int | None = None
+        self._fast_values: np.ndarray | None = None
+        self._fast_meta = np.zeros(4, np.int64)
         self._k = 0
         self._reset_counters()
 
@@ -226,17 +235,20 @@ class UdpBackend(Backend):
         or ``None`` at the deadline. Other sessions' datagrams are dropped (``stale``)."""
         sock, buf = self._sock, self._rbuf
         while True:
-            left = deadline_ns - time.perf_counter_ns()
-            if left <= 0:
-                sock.settimeout(0.0)
+            if self._pending_n is not None:  # left in the buffer by the compiled receive
+                n, self._pending_n = self._pending_n, None
             else:
-                sock.settimeout(left / 1e9)
-            try:
-                n = sock.recv_into(buf)
-            except (TimeoutError, BlockingIOError):
-                return None
-            except ConnectionRefusedError:
-                raise _Gone from None
+                left = deadline_ns - time.perf_counter_ns()
+                if left <= 0:
+                    sock.settimeout(0.0)
+                else:
+                    sock.settimeout(left / 1e9)
+                try:
+                    n = sock.recv_into(buf)
+                except (TimeoutError, BlockingIOError):
+                    return None
+                except ConnectionRefusedError:
+                    raise _Gone from None
             h, why = parse_header(buf, n)
             if h is None:
                 self.stats["malformed"] += 1
@@ -306,6 +318,11 @@ class UdpBackend(Backend):
             self.close()
         self._ensure_socket()
         described = self.table
+        self._fast_values = None
+        if self.settings.compiled_io and fastio.available():
+            # load (or compile) the kernel before the session, not when a sample is due
+            self._fast_values = np.zeros(described.sample_values)
+            self._fast_receive(-1, 0)
         session = secrets.randbits(32) or 1
         hello = json_datagram(
             Msg.HELLO,
@@ -361,6 +378,8 @@ class UdpBackend(Backend):
         self._lost_in_window = 0
         self._ring_pos = 0
         self._consecutive = 0
+        self._last_read_ns = 0
+        self._pause_max_ns = 0
         self._tick_ns: int | None = None
         self._last_ctrl_ns = 0
         self._last_values: np.ndarray | None = None
@@ -554,6 +573,7 @@ class UdpBackend(Backend):
                     if h.type == Msg.SAMPLE and h.sample == k:
                         self._ahead[k] = self._entry(h, n)
                         self._exchanging = True
+                        self._last_read_ns = time.perf_counter_ns()
                         return
                 if time.perf_counter_ns() >= end:
                     self._exchange_over()
@@ -620,6 +640,9 @@ class UdpBackend(Backend):
         """Wait for the controller's next sample (module notes for lost, late and
         duplicate samples); returns the outputs ``(n_out,)``."""
         self._require_open()
+        now = time.perf_counter_ns()
+        if self._exchanging and now - self._last_read_ns > self._pause_max_ns:
+            self._pause_max_ns = now - self._last_read_ns
         try:
             if not self._exchanging:
                 self._start()
@@ -628,7 +651,12 @@ class UdpBackend(Backend):
                 wait = 0.25 / self._table.fs
             else:
                 wait = self.settings.timeout_s
-            entry = self._collect(k, time.perf_counter_ns() + round(wait * 1e9))
+            deadline = time.perf_counter_ns() + round(wait * 1e9)
+            if not self._ahead and self._fast_values is not None:
+                entry = self._fast_receive(k, deadline)
+                if entry is not None:
+                    return self._use(k, entry)
+            entry = self._collect(k, deadline)
             if entry is None and not self._ahead:
                 self.stats["timeouts"] += 1
                 raise BackendError(
@@ -639,6 +667,23 @@ class UdpBackend(Backend):
         except _Gone:
             raise self._gone() from None
         return self._use(k, entry)
+
+    def _fast_receive(self, k: int, deadline_ns: int):
+        """The ordinary case compiled (:func:`rths.lab.udp.fastio.host_receive_sample`):
+        the entry of sample ``k``, or None with anything else left for :meth:`_collect`."""
+        rx, meta, values = self._rx, self._fast_meta, self._fast_values
+        code = fastio.host_receive_sample(
+            self._sock.fileno(), rx["buf"], rx["u16"], rx["u32"], rx["i64"], rx["f64"],
+            rx["pollfd"], rx["timespec"], k, self._session, values.shape[0], deadline_ns,
+            values, meta,
+        )  # fmt: skip
+        if code == fastio.RX_OK:
+            return values.copy(), int(meta[0]), int(meta[1]), int(meta[2])
+        if code == fastio.RX_GONE:
+            raise _Gone
+        if code == fastio.RX_DATAGRAM and meta[0] > 0:
+            self._pending_n = int(meta[0])
+        return None
 
     def _use(self, k: int, entry) -> np.ndarray:
         t = self._table
@@ -676,9 +721,15 @@ class UdpBackend(Backend):
             if self._first_missed is None and c[1] > missed_before:
                 self._first_missed = k
             if status & _TAKEN_OVER:
+                pause = (
+                    f"; the host's longest pause between samples: "
+                    f"{self._pause_max_ns / 1e6:.1f} ms"
+                    if status & Status.WATCHDOG
+                    else ""
+                )
                 raise BackendError(
                     f"the controller took over and ramps to neutral on its own "
-                    f"(status {status_text(status)})",
+                    f"(status {status_text(status)}{pause})",
                     where=self.where,
                 )
         ring = self._lost_ring
@@ -686,6 +737,7 @@ class UdpBackend(Backend):
         self._lost_in_window += int(lost) - int(ring[pos])
         ring[pos] = lost
         self._ring_pos = (pos + 1) % ring.shape[0]
+        self._last_read_ns = time.perf_counter_ns()
         self._k_read = k
         self._k = k + 1
         s = self.settings
@@ -809,6 +861,7 @@ class UdpBackend(Backend):
             "rtt_us": self.rtt_us,
             "clock_offset_ns": self.clock_offset_ns,
             "shared_clock": self.shared_clock,
+            "host_pause_max_ms": self._pause_max_ns / 1e6,
             **({"realtime_refused": self._rt_refused} if self._rt_refused else {}),
         }
 

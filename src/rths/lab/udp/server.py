@@ -41,6 +41,7 @@ import numpy as np
 
 from rths.errors import BackendError
 from rths.lab.backend import Backend
+from rths.lab.udp import fastio
 from rths.lab.udp.protocol import (
     CONTROLLER_COUNTERS,
     HEADER,
@@ -78,6 +79,8 @@ class ServerSettings:
     lockstep : the rig's clock follows the host: each tick waits (up to ``watchdog_s``)
         for the command answering the previous sample, as in a slow (pseudo-dynamic)
         hybrid test; a simulated rig then gives the same run however late the host is
+    compiled_io : the commands of an IPv4 session are received by compiled code
+        (:func:`rths.lab.udp.fastio.server_receive_commands`, where the platform has it)
     """
 
     watchdog_s: float = 0.1
@@ -88,6 +91,7 @@ class ServerSettings:
     spin_s: float = 3e-4
     truth: tuple[tuple[str, int], ...] = (("pose", 6),)
     lockstep: bool = False
+    compiled_io: bool = True
 
     def __post_init__(self):
         for name in ("watchdog_s", "ramp_s", "session_timeout_s", "start_timeout_s"):
@@ -158,7 +162,14 @@ class LabServer:
         self.cmd = np.zeros(n_in)
         self._fresh = np.zeros(n_in)
         self._y = np.zeros(n_out)
-        self._rbuf = bytearray(MAX_DATAGRAM)
+        # the receive buffer, shared with the compiled receive (rths.lab.udp.fastio)
+        self._rx = fastio.rx_buffers(MAX_DATAGRAM)
+        self._rbuf = self._rx["buf"]
+        self._pending: tuple | None = None
+        self._fast = bool(s.compiled_io and fastio.available() and family == socket.AF_INET)
+        self._peer_raw = np.zeros(16, np.uint8)
+        self._fmeta = np.zeros(4, np.int64)
+        self._fcounts = np.zeros(4, np.int64)
         self._sbuf = bytearray(HEADER_SIZE + 8 * self.table.sample_values)
         self._svals = np.frombuffer(self._sbuf, "<f8", self.table.sample_values, HEADER_SIZE)
         self._lateness = np.zeros(1 << 20, np.float32)
@@ -193,6 +204,8 @@ class LabServer:
             self._stop = stop
         self.backend.open()
         self._prime()
+        if self._fast:  # load (or compile) the kernel now, not when a tick is due
+            self._fast_commands(0, True, 0)
         # no garbage collection while serving: a full collection stalls the clock for tens
         # of ms; what is alive now is frozen, and a tick allocates nothing cyclic
         gc_was_on = gc.isenabled()
@@ -320,11 +333,14 @@ class LabServer:
         """One datagram within ``timeout_s`` (0: only if one is there): ``(h, n, addr)``,
         or None. Datagrams that are not ours are counted and dropped; a version we do not
         speak is refused."""
-        self.sock.settimeout(timeout_s if timeout_s > 0 else 0.0)
-        try:
-            n, addr = self.sock.recvfrom_into(self._rbuf)
-        except (TimeoutError, BlockingIOError, ConnectionRefusedError):
-            return None
+        if self._pending is not None:  # left in the buffer by the compiled receive
+            (n, addr), self._pending = self._pending, None
+        else:
+            self.sock.settimeout(timeout_s if timeout_s > 0 else 0.0)
+            try:
+                n, addr = self.sock.recvfrom_into(self._rbuf)
+            except (TimeoutError, BlockingIOError, ConnectionRefusedError):
+                return None
         h, why = parse_header(self._rbuf, n)
         if h is None:
             self.malformed += 1
@@ -340,6 +356,48 @@ class LabServer:
             )
             return None
         return h, n, addr
+
+    def _fast_commands(self, need: int, have: bool, grace_end: int) -> tuple[bool, bool]:
+        """The tick's commands received by compiled code: ``(have, more)``, ``more`` when
+        another datagram waits for :meth:`_recv` (left in the buffer, sender parsed)."""
+        rx, meta, counts = self._rx, self._fmeta, self._fcounts
+        meta[1] = int(have)
+        counts[:] = 0
+        code = fastio.server_receive_commands(
+            self.sock.fileno(), rx["buf"], rx["u16"], rx["u32"], rx["i64"], rx["f64"],
+            rx["pollfd"], rx["timespec"], rx["addr"], rx["addrlen"], self._peer_raw,
+            16 if self._peer is not None else -1, self._session, need,
+            self._last_cmd_sample, len(self.table.inputs), grace_end,
+            self.state == "exchanging", self._fresh, meta, counts,
+        )  # fmt: skip
+        if counts[0] or counts[3]:
+            c = self.counters
+            c["commands"] += int(counts[0])
+            c["commands_duplicate"] += int(counts[1])
+            c["commands_late"] += int(counts[2])
+            c["commands_out_of_order"] += int(counts[3])
+            self._heard_ns = time.perf_counter_ns()
+        if meta[1] and not have:
+            self._last_host_ns = int(meta[2])
+            have = True
+        if code != fastio.RX_DATAGRAM:
+            return have, False
+        a = bytes(rx["addr"][:16])
+        addr = (socket.inet_ntoa(a[4:8]), int.from_bytes(a[2:4], "big"))
+        self._pending = (int(meta[0]), addr)
+        return have, True
+
+    def _set_peer(self, addr) -> None:
+        """The session's peer, and its ``sockaddr_in`` for the compiled receive."""
+        self._peer = addr
+        if addr is not None and self._fast:
+            raw = (
+                socket.AF_INET.to_bytes(2, "little")
+                + int(addr[1]).to_bytes(2, "big")
+                + socket.inet_aton(addr[0])
+            )
+            self._peer_raw[:] = 0
+            self._peer_raw[:8] = np.frombuffer(raw, np.uint8)
 
     # -- idle: handshake, requests ---------------------------------------------------------
     def _wait_idle(self) -> None:
@@ -439,7 +497,8 @@ class LabServer:
         except BackendError as exc:
             self._reply_json(Msg.REFUSE, {"error": exc.message}, addr, h.session)
             return
-        self._session, self._peer = h.session, addr
+        self._session = h.session
+        self._set_peer(addr)
         self._heard_ns = time.perf_counter_ns()
         self._status_bits = 0
         self.counters = dict.fromkeys(CONTROLLER_COUNTERS, 0.0)  # each session's own counts
@@ -518,15 +577,23 @@ class LabServer:
             (s.watchdog_s * 1e9) if s.lockstep else (s.command_grace * self.dt_ns)
         )
         while True:
-            got = self._recv(
-                0.0
-                if have or self.state != "exchanging"
-                else (grace_end - time.perf_counter_ns()) / 1e9
-            )
-            if got is None:
-                if have or self.state != "exchanging" or time.perf_counter_ns() >= grace_end:
+            if self._fast and self.state == "exchanging":
+                have, more = self._fast_commands(need, have, grace_end)
+                got = self._recv(0.0) if more else None
+                if got is None:
+                    if more:
+                        continue  # not one of ours: dropped
                     break
-                continue
+            else:
+                got = self._recv(
+                    0.0
+                    if have or self.state != "exchanging"
+                    else (grace_end - time.perf_counter_ns()) / 1e9
+                )
+                if got is None:
+                    if have or self.state != "exchanging" or time.perf_counter_ns() >= grace_end:
+                        break
+                    continue
             h, n, addr = got
             if h.type == Msg.COMMAND and self.state == "exchanging":
                 if not self._ours(h, addr):
