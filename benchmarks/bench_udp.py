@@ -13,10 +13,18 @@
     controller then held a command), the controller's missed commands and its own late
     ticks, printed side by side, with the overrun rate as a ratio to the plain run's.
 
-Target (issue 12) at 4096 Hz with ``--realtime`` on a 2-core machine: overruns ≤ 0.01 %,
-p99.9 lateness ≤ 100 µs. Other engineers' work shares the machine: say what else ran.
+(c) The floor: ``lab-kit/rt_floor.c`` built with the system compiler and run for
+    ``--floor-seconds`` per mode at each rate (CPU-bound hogs running): what a C loop
+    under ``SCHED_FIFO`` reaches on this machine (wake-up lateness, the UDP exchange between
+    two FIFO threads on two cores), printed beside the Python table. Skipped without a C
+    compiler or with ``--floor-seconds 0``.
 
-Run: ``python benchmarks/bench_udp.py [--minutes 10] [--rates 1024 4096] [--json]``.
+Target (issue 12) at 4096 Hz with ``--realtime`` on a 2-core machine: overruns ≤ 0.01 %,
+p99.9 lateness ≤ 100 µs. Other engineers' work shares the machine: the load average before
+and after is printed.
+
+Run: ``python benchmarks/bench_udp.py [--minutes 10] [--rates 1024 4096]
+[--floor-seconds 30] [--json]``.
 """
 
 from __future__ import annotations
@@ -25,6 +33,7 @@ import argparse
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -157,10 +166,27 @@ def paced_run(fs: float, minutes: float, realtime: bool, tmp: Path) -> dict:
     }
 
 
+def c_floor(rates, seconds: float, tmp: Path) -> str | None:
+    """The text ``lab-kit/rt_floor`` prints at each rate, or None without a compiler."""
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None or seconds <= 0:
+        return None
+    exe = tmp / "rt_floor"
+    subprocess.run([cc, "-std=c99", "-O2", "-o", str(exe), str(ROOT / "lab-kit" / "rt_floor.c"),
+                    "-lpthread", "-lm"], check=True)  # fmt: skip
+    text = []
+    for fs in rates:
+        p = subprocess.run([str(exe), "--fs", f"{fs:g}", "--seconds", f"{seconds:g}",
+                            "--hogs", "2"], capture_output=True, text=True)  # fmt: skip
+        text.append(p.stdout.rstrip() + (f"\n{p.stderr.rstrip()}" if p.stderr.strip() else ""))
+    return "\n".join(text)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--minutes", type=float, default=10.0)
     ap.add_argument("--rates", type=float, nargs="+", default=[1024.0, 4096.0])
+    ap.add_argument("--floor-seconds", type=float, default=30.0)
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     out: dict = {"cpus": len(os.sched_getaffinity(0)), "load_avg": os.getloadavg()}
@@ -174,11 +200,14 @@ def main(argv=None) -> int:
         finally:
             srv.stop()
         out["runs"] = [paced_run(fs, a.minutes, rt, tmp) for fs in a.rates for rt in (False, True)]
+        out["load_avg_end"] = os.getloadavg()
+        out["floor"] = c_floor(a.rates, a.floor_seconds, tmp)
     if a.json:
         print(json.dumps(out, indent=1))
         return 0
     rt = out["round_trip"]
-    print(f"machine: {out['cpus']} cores, load average {out['load_avg'][0]:.2f}")
+    print(f"machine: {out['cpus']} cores, load average {out['load_avg'][0]:.2f} before, "
+          f"{out['load_avg_end'][0]:.2f} after the paced runs")  # fmt: skip
     for k, v in (("PING→PONG", rt["ping_us"]), ("COMMAND→SAMPLE", rt["exchange_us"])):
         print(f"{k:>15}: p50 {v['p50']:8.1f}  p99 {v['p99']:8.1f}  p99.9 {v['p999']:8.1f}  "
               f"max {v['max']:9.1f} µs")  # fmt: skip
@@ -202,6 +231,9 @@ def main(argv=None) -> int:
             print(f"       ({r['aborted']})")
         if r["realtime"] and r["granted"] and r["granted"]["refused"]:
             print(f"       (refused: {'; '.join(r['granted']['refused'])})")
+    if out["floor"]:
+        print("\nthe floor: the same machine, C under SCHED_FIFO (lab-kit/rt_floor.c):")
+        print(out["floor"])
     return 0
 
 
