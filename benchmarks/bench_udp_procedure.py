@@ -20,7 +20,8 @@ the table.
 Run: ``python benchmarks/bench_udp_procedure.py [--config examples/notional_6dof.toml]
 [--duration 300] [--plain] [--watchdog-missed 200] [--out DIR] [--json]``.
 ``--duration`` shortens the runs; ``--plain`` serves and runs without ``--realtime``;
-``--lockstep`` serves with ``--lockstep`` (each tick waits for the host's command: the
+``--compensator FILE`` skips identify and compensate; ``--lockstep`` serves with
+``--lockstep`` (each tick waits for the host's command: the
 pseudo-dynamic case, immune to the machine's stalls).
 Other engineers' work shares the machine: the load average is printed.
 """
@@ -111,6 +112,8 @@ def main(argv=None) -> int:
     ap.add_argument("--watchdog-missed", type=int, default=None,
                     help="also run with this [run.safety] watchdog_missed")  # fmt: skip
     ap.add_argument("--out", type=Path, default=None, help="keep the results here")
+    ap.add_argument("--compensator", type=Path, default=None,
+                    help="skip identify and compensate; use this compensator")  # fmt: skip
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     rt = () if a.plain else ("--realtime",)
@@ -124,7 +127,7 @@ def main(argv=None) -> int:
             a.config, work / "lab-server.log", *rt, *(("--lockstep",) if a.lockstep else ())
         )
         url = f"udp://127.0.0.1:{srv.port}"
-        comp = str(work / "comp" / "compensator.json")
+        comp = str(a.compensator or work / "comp" / "compensator.json")
         dur = () if a.duration is None else ("--duration", f"{a.duration:g}")
         steps = [
             ("identify", ("identify", cfg, "--backend", url, "--out", str(work / "ident"))),
@@ -134,6 +137,8 @@ def main(argv=None) -> int:
             ("run over UDP", ("run", cfg, "--backend", url, "--paced", *rt, "--compensator",
                               comp, "--out", str(work / "run_udp"), "--json", *dur)),
         ]  # fmt: skip
+        if a.compensator is not None:
+            steps = steps[2:]
         if a.watchdog_missed is not None:
             d = tomllib.loads(a.config.read_text(encoding="utf-8"))
             d.setdefault("run", {}).setdefault("safety", {})["watchdog_missed"] = a.watchdog_missed

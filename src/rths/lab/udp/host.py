@@ -831,8 +831,10 @@ class UdpBackend(Backend):
         a = self.validate_inputs(inputs)
         if a.ndim == 1:
             a = a[None, :]
-        out = np.empty((a.shape[0], len(self.outputs)))
-        flags = np.zeros(a.shape[0], np.int64)
+        # written through now: a first touch of a page inside the exchange is a page fault,
+        # on a virtual machine a trip to the hypervisor
+        out = np.full((a.shape[0], len(self.outputs)), np.nan)
+        flags = np.full(a.shape[0], 0, np.int64)
         self._own_loop_realtime()
         try:
             for k in range(a.shape[0]):

@@ -18,7 +18,9 @@ over ``ramp_s`` on its own clock and then holds neutral; it starts when
 - a connected session sends nothing for ``session_timeout_s`` with the table displaced;
 - the served rig's state goes non-finite (``RIG_FAULT``), or the server is asked to stop.
 
-Per tick ``k`` (at ``t0 + (k − k0 − 1)/fs``): the datagrams that came in are handled; the
+Per tick ``k`` (at ``t0 + (k − k0 − 1)/fs``; a tick that starts later than the command's
+grace restarts the schedule a period after itself, so the clock never bursts through ticks
+the host has had no time to answer): the datagrams that came in are handled; the
 command answering sample ``k − 1`` is used if it is there (the tick waits up to
 ``command_grace`` of a period for it), else the previous command is held (``commands_missed``;
 one that comes later is ``commands_late``); the served backend's ``write_sample`` /
@@ -645,8 +647,14 @@ class LabServer:
         self._t_next = self._t_base + round(self._j * self.dt_ns)
         if s.lockstep and self.state == "exchanging":
             self._schedule_from(time.perf_counter_ns())  # the host sets the pace
-        elif late > 10 * self.dt_ns:  # a stall: restart the schedule rather than burst
-            self._event("clock_slip", f"tick {late / 1e6:.1f} ms late; schedule restarted", self.k)
+        elif late > s.command_grace * self.dt_ns:
+            # late beyond the command's grace: the next tick a whole period after this one
+            # (the host gets its period to answer the sample just sent), never a burst of
+            # ticks that each find their command not yet computed
+            if late > 10 * self.dt_ns:
+                self._event(
+                    "clock_slip", f"tick {late / 1e6:.1f} ms late; schedule restarted", self.k
+                )
             self._schedule_from(start + round(self.dt_ns))
         if self.state == "ramping" and self._ramp_i >= self._ramp_shape.shape[0]:
             self.cmd[:] = 0.0
