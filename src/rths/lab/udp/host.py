@@ -722,8 +722,7 @@ class UdpBackend(Backend):
                 self._first_missed = k
             if status & _TAKEN_OVER:
                 pause = (
-                    f"; the host's longest pause between samples: "
-                    f"{self._pause_max_ns / 1e6:.1f} ms"
+                    f"; the host's longest pause between samples: {self._pause_max_ns / 1e6:.1f} ms"
                     if status & Status.WATCHDOG
                     else ""
                 )
