@@ -84,6 +84,7 @@ def main(argv=None) -> int:
         )
     print()
     print("\n".join(sv.table_lines(results)))
+    print("\n".join(sv.LEGEND))
     print()
     print("\n".join(sv.confusion_lines(results)))
     met = sum(r.meets_target() for r in results)

@@ -15,25 +15,38 @@ delay in the command path):
    :data:`STEADY_PER_S`).
 3. **Free response**, the growth rate measured where the stationary run cannot show it.
    A loop predicted to grow at the test amplitude is measured while its growing motion
-   passes the test's level (RMS actuator velocity from the LVDTs up to ``WINDOW[1]`` times
-   the test's predicted one, from ``WINDOW[0]`` times it or over at least
-   :data:`MIN_PERIODS` periods: the deciding operating point), first after a **kick**
-   (excited for :data:`KICK_S`, then free: the free response starts at the test's level);
-   a loop that grows so fast that it aborts during the kick, or shows no mode after it,
-   starts quiet (no excitation; converter noise seeds it). Any other loop is excited for
-   :data:`EXCITED_S` and then rings down with the exciter switched off, measured over the
-   next 30 s at its own, decaying amplitude, where it is compared with the gate's loop
-   linearised at the RMS velocities measured in that window. In the window the modes of
-   the desired motion of every actuator are found by the multi-channel matrix pencil
-   (:func:`rths.analysis.free_response.stable_modes`); the measured growth is the
-   least-damped confirmed mode's (it dominates the envelope), cross-checked by the causal
-   envelope at its frequency. After a ring-down a limit cycle is looked for (band
-   envelope steady: coefficient of variation below 0.1 over the last 20 s).
+   passes the test's level: RMS actuator velocity (from the LVDTs) from ``WINDOW[0]`` to
+   ``WINDOW[1]`` times the test's predicted one, below :data:`FLOW_LIMIT_FRACTION` of the
+   valve's flow limit (:func:`flow_limit_velocity`: there the oscillation saturates and
+   stops growing), over at least :data:`MIN_PERIODS` periods and 1 s. A loop that grows
+   faster at rest than at the test amplitude starts **quiet** (no excitation; converter
+   noise seeds its critical mode, which grows alone through the test's level); any other
+   growing loop is **kicked** (excited for :data:`KICK_S` — the longer kick where the
+   shorter leaves it below the test's level — then free from the test's level); where the
+   first start shows no mode (a loop that aborts during the kick) the other is used. A loop
+   predicted stable is excited for :data:`EXCITED_S` and then rings down with the exciter
+   switched off, measured over the next 30 s at its own, decaying amplitude. In the window
+   the modes of the desired motion of every actuator are found by the multi-channel matrix
+   pencil (:func:`rths.analysis.free_response.stable_modes`, model orders from high to
+   low); the measured growth is the least-damped confirmed mode's (it dominates the
+   envelope; for a growing motion one with at least :data:`MIN_SHARE` of the window's
+   energy, its halves not required to agree), cross-checked by the causal envelope at its
+   frequency. After a ring-down a limit cycle is looked for (band envelope steady:
+   coefficient of variation below 0.1 over the last 20 s).
+
+**The comparison rule.** The valve and the friction are nonlinear, so the growth rate of an
+oscillation depends on its amplitude (the compensated 6-DOF loops with 8 ms added delay grow
++2.9 … +6.0/s at rest and +0.3 … +1.9/s at the test's amplitude): such a loop has no single
+growth rate. The measured growth is therefore compared with the gate's loop linearised at
+the RMS velocities measured in the window (:func:`predicted_at`; the same mode: nearest
+frequency), for growing and decaying windows alike, and a marginal loop's measured growth
+with that operating point's band. The window is kept near the test's level (the deciding
+operating point), so this is the verdict's own prediction evaluated where it was measured.
 
 The harness (not the product) switches the exciter off: :class:`FreeResponseSession`.
 Targets (issue 13 item 3): every loop predicted stable runs steady; every loop predicted
-unstable diverges; a marginal verdict only where the band straddles zero; the measured
-growth of a diverging loop within 25 % of the prediction.
+unstable diverges with a growing mode; a marginal verdict only where the band straddles zero;
+the measured growth of a diverging loop within 25 % of the prediction (comparison rule).
 """
 
 from __future__ import annotations
@@ -60,9 +73,16 @@ COMPENSATORS = ROOT / "tests" / "rtloop" / "data"
 DURATION_S = 60.0  # the excited run
 EXCITED_S = 20.0  # excitation before a ring-down
 FREE_S = 60.0  # length of a free-response run
-WINDOW = (0.25, 2.5)  # a quiet start is measured while its RMS velocity is this × the test's
+WINDOW = (0.5, 2.0)  # a growing loop is measured while its RMS velocity is this × the test's
 MIN_PERIODS = 5.0  # … over at least this many periods of the predicted mode (and 1 s)
-KICK_S = 0.5  # excitation before a free response from the test's amplitude
+#: … and below this fraction of the valve's flow limit (the RMS velocity of a sine whose peak
+#: is the actuator's no-load velocity): a growing oscillation saturates there
+FLOW_LIMIT_FRACTION = 0.8
+#: a growing motion's mode carries at least this share of its window's energy
+MIN_SHARE = 0.2
+#: excitation before a free response from the test's amplitude (s); the longer one where the
+#: shorter leaves the loop below ``WINDOW[0]`` of the test's level
+KICK_S = (0.5, 2.0)
 STEADY_PER_S = 0.01  # |d ln RMS / dt| of a steady excited run
 TOLERANCE = 0.25  # measured growth of a diverging loop within 25 % of the prediction
 
@@ -104,19 +124,19 @@ def _variants() -> list[Variant]:
 
 #: the full validation set (29 loops; 24 without the bare-table compensators)
 VARIANTS: list[Variant] = _variants()
-#: the subset CI runs as a slow test: stable, marginal and unstable loops of both tables
-#: whose growth the free response measures reliably (the compensated 6-DOF loops with 8 ms
-#: added delay are predicted and observed unstable, but their free response shows no
-#: consistent mode yet: in the benchmark only)
+#: the subset CI runs as a slow test: stable, marginal and unstable loops of both tables,
+#: among them an amplitude-dependent one (grows +3.6/s at rest, +0.7/s at the test's level)
 SUBSET: list[Variant] = [
     Variant("6dof", "payload on", 0.3, 0.0),  # the demo's loop
     Variant("6dof", "none", 0.0),  # the uncompensated table
     Variant("6dof", "payload on", 1.0, 4.0),
+    Variant("6dof", "payload on", 0.3, 8.0),  # amplitude-dependent growth
     Variant("6dof", "payload off", 0.3, 0.0),
     Variant("6dof", "none", 1.0),
     Variant("uniaxial", "payload on", 0.3, 0.0),
     Variant("uniaxial", "payload on", 0.0, 8.0),
     Variant("uniaxial", "payload on", 0.3, 4.0),  # marginal
+    Variant("uniaxial", "none", 0.0),
     Variant("uniaxial", "none", 1.0),
 ]
 
@@ -202,6 +222,16 @@ class Result:
     excited_slope: float | None
     measurement: Measurement
     predicted_modes: list = field(default_factory=list)
+    test_velocity: dict | None = None  # the gate's test amplitude {actuator: RMS m/s}
+
+    @property
+    def window_level(self) -> float | None:
+        """The window's RMS velocity over the test's (largest over the moving actuators)."""
+        mv, tv = self.measurement.velocity_rms, self.test_velocity
+        if not mv or not tv:
+            return None
+        top = max(tv.values())
+        return max(mv[a] / v for a, v in tv.items() if v > 0.01 * top)
 
     @property
     def observed(self) -> str:
@@ -217,12 +247,13 @@ class Result:
     @property
     def compared_growth(self) -> float | None:
         """The predicted growth of the mode the free response showed (nearest frequency
-        among the predicted least-damped modes): of the gate's loop at the test amplitude
-        for a quiet start (measured while passing it), of the loop linearised at the
-        velocities measured in the window for a ring-down (its own, smaller amplitude)."""
+        among the predicted least-damped modes) of the gate's loop linearised at the RMS
+        velocities measured in the window (the amplitude the window measured: a nonlinear
+        loop's growth depends on it); of the loop at the test amplitude where the backend
+        cannot linearise at given velocities."""
         m = self.measurement
         modes = self.predicted_modes
-        if m.kind == "ring-down" and m.predicted_here:
+        if m.predicted_here:
             modes = m.predicted_here["modes"]
         if m.freq_hz is None or not modes:
             return None
@@ -240,11 +271,13 @@ class Result:
         if self.verdict == "stable":
             return self.observed == "steady"
         if self.verdict == "unstable":
-            ok = self.observed == "diverges"
+            ok = self.observed == "diverges" and (self.measurement.growth_per_s or 0.0) > 0
             return ok and (self.growth_error is not None and self.growth_error <= TOLERANCE)
         lo, hi = self.band
         g = self.measurement.growth_per_s
-        return lo <= 0 <= hi and (g is None or lo - 0.03 <= g <= hi + 0.03)
+        here = self.measurement.predicted_here
+        mlo, mhi = here["growth_band_per_s"] if here else (lo, hi)
+        return lo <= 0 <= hi and (g is None or mlo - 0.03 <= g <= mhi + 0.03)
 
 
 def _rms_windows(X: np.ndarray, fs: float, w_s: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
@@ -275,19 +308,28 @@ def excited_run(session: RTHSSession, path: Path) -> tuple[bool, float | None, f
     return True, None, slope
 
 
-def _window_modes(X: np.ndarray, fs: float, t0: float, t1: float):
+def _window_modes(
+    X: np.ndarray, fs: float, t0: float, t1: float, *, growing: bool = False
+):  # fmt: skip
     """The least-damped confirmed mode of ``X`` in ``[t0, t1]`` s — the one that dominates
-    a free response's envelope — (halves checked only on ≥ 10 s)."""
+    a free response's envelope. Model orders from high to low: a short window of few
+    channels holds too few samples for the high ones (they split its mode in two). For a
+    ``growing`` motion the halves of the window are not checked (on a nonlinear loop each
+    half has its own amplitude, hence its own rate) and only a mode carrying at least
+    :data:`MIN_SHARE` of the window's energy counts (what grows is what dominates); else
+    the halves are checked on windows of ≥ 10 s."""
     seg = X[round(t0 * fs) : round(t1 * fs)]
     if seg.shape[0] < 0.75 * fs:
         return None
-    long = seg.shape[0] >= 10 * fs
+    long = not growing and seg.shape[0] >= 10 * fs
     modes = []
-    for orders in ((30, 40, 50), (16, 24, 32)):
+    for orders in ((30, 40, 50), (16, 24, 32), (8, 12, 16)):
         try:
             modes = stable_modes(seg, fs, band=(0.3, 20.0), orders=orders, halves=long)
         except RthsError:
             modes = []
+        if growing:
+            modes = [m for m in modes if m.share >= MIN_SHARE]
         if modes:
             break
     if not modes:
@@ -317,16 +359,29 @@ def predicted_at(session: RTHSSession, amplitude: dict | None) -> dict:
     return op.summary()
 
 
+def flow_limit_velocity(session: RTHSSession) -> dict | None:
+    """Per actuator, the RMS velocity (m/s) of a sine whose peak is the actuator's no-load
+    velocity (the valve's flow limit), or ``None`` for a backend without valves."""
+    rig = getattr(session.backend, "rig", None)
+    acts = getattr(rig, "actuators", None) or []
+    limits = [getattr(a, "no_load_velocity", None) for a in acts]
+    if not limits or any(v is None for v in limits):
+        return None
+    return {a: float(v) / np.sqrt(2) for a, v in zip(session.setup.actuators, limits, strict=True)}
+
+
 def free_response(
     session: FreeResponseSession, path: Path, kind: str, test_velocity: dict,
-    expected_hz: float = 1.0, expected_growth: float = 0.0,
+    expected_hz: float = 1.0, expected_growth: float = 0.0, kick_s: float = KICK_S[0],
 ) -> Measurement:  # fmt: skip
     """Run and measure a free response (module notes): ``kind`` is ``"quiet start"``,
-    ``"kick"`` (excited for :data:`KICK_S`, then free from the test's amplitude) or
+    ``"kick"`` (excited for ``kick_s``, then free from the test's amplitude) or
     ``"ring-down"``. ``expected_hz``, ``expected_growth``: the predicted critical mode (its
     frequency sets the shortest window, :data:`MIN_PERIODS` periods; its growth what is
-    left out before an abort)."""
-    session.exciter_off_s = {"quiet start": 0.0, "kick": KICK_S, "ring-down": EXCITED_S}[kind]
+    left out before an abort). A growing motion's window ends where it leaves the test's
+    range (``WINDOW[1]`` times the test's RMS velocity) or nears the valve's flow limit
+    (:data:`FLOW_LIMIT_FRACTION` of :func:`flow_limit_velocity`), whichever comes first."""
+    session.exciter_off_s = {"quiet start": 0.0, "kick": kick_s, "ring-down": EXCITED_S}[kind]
     res = session.run(path, duration_s=FREE_S, force=True, overwrite=True, signals=False)
     rec = read_run(path)
     fs = rec.fs
@@ -339,6 +394,12 @@ def free_response(
     sv = np.array([test_velocity[a] for a in acts])
     moving = sv > 0.01 * sv.max()
     ratio = np.max(rv[:, moving] / sv[None, moving], axis=1)
+    limit = flow_limit_velocity(session)
+    if limit is not None:
+        lv = FLOW_LIMIT_FRACTION * np.array([limit[a] for a in acts])
+        saturating = np.any(rv >= lv[None, :], axis=1)
+    else:
+        saturating = np.zeros(t.size, bool)
     m = Measurement(kind, aborted_at_s=o.abort_time_s if o.aborted else None)
     # before an abort the motion has left the linear range (what tripped it): leave out
     # the time the predicted growth takes to grow e-fold there (0.25 … 0.5 s)
@@ -351,12 +412,13 @@ def free_response(
         t1 = min(t_end, t0 + 30.0)
     else:
         # while the growing motion passes the test's level: its RMS velocity up to
-        # WINDOW[1] times the test's (the end of the linear range), from WINDOW[0] times it
-        # or, for a fast growth, from the shortest window before that
-        start = res.n_up / fs + (0.5 if kind == "quiet start" else KICK_S + 0.6)
+        # WINDOW[1] times the test's or to the valve's flow limit (the end of the linear
+        # range), from WINDOW[0] times it or, for a fast growth, from the shortest window
+        # before that
+        start = res.n_up / fs + (0.5 if kind == "quiet start" else kick_s + 0.6)
         after = t >= start
-        over = np.flatnonzero(after & (ratio > WINDOW[1]))
-        t1 = min(t_end, t[over[0]] + 0.25 if over.size else np.inf)
+        over = np.flatnonzero(after & ((ratio > WINDOW[1]) | saturating))
+        t1 = min(t_end, t[over[0]] - 0.25 if over.size else np.inf)  # below it throughout
         t1 = min(t_end, max(t1, start + shortest))  # a kick may start near the top
         inside = np.flatnonzero(after & (t <= t1) & (ratio >= WINDOW[0]))
         if inside.size == 0:
@@ -370,7 +432,7 @@ def free_response(
         return m
     sl = slice(round(t0 * fs), round(t1 * fs))
     m.velocity_rms = {a: float(v) for a, v in zip(acts, V[sl].std(axis=0), strict=True)}
-    mode = _window_modes(X, fs, t0, t1)
+    mode = _window_modes(X, fs, t0, t1, growing=kind != "ring-down")
     if mode is None:
         m.note = (m.note + "; " if m.note else "") + "no mode confirmed in the window"
     else:
@@ -420,26 +482,40 @@ def run_variant(v: Variant, work: Path) -> Result:
     rest = s.get("at_rest") or {}
     tag = v.name.replace(" ", "_").replace("=", "").replace("+", "d")
     finished, abort_s, slope = excited_run(session, work / f"{tag}_excited.h5")
-    quiet = gate.label != "stable" or not finished
+    grows = gate.label != "stable" or not finished
     velocity = gate.amplitude or dict.fromkeys(session.setup.actuators, 1.0)
     f_c = s["critical_hz"] or 1.0
-    if quiet:
-        # the free response from the test's amplitude (the deciding operating point); a loop
-        # that grows so fast that it aborts during the kick starts quiet instead
+    if grows:
+        # a loop that grows faster at rest than at the test's amplitude starts quiet: its own
+        # critical mode grows out of the converter noise, alone, through the test's level;
+        # one that grows faster at amplitude (or decays at rest) is kicked to the test's
+        # level. The other start where the first shows no mode (a loop so fast that it
+        # aborts during the kick, a quiet start that never grows)
         free_session = FreeResponseSession(variant_config(v, ramp_up_s=0.1), compensator=comp)
         g_c = s["growth_per_s"]
-        m = free_response(free_session, work / f"{tag}_kick.h5", "kick", velocity, f_c, g_c)
-        if m.growth_per_s is None:
-            m = free_response(
-                free_session, work / f"{tag}_free.h5", "quiet start", velocity, f_c, g_c
-            )
+        kinds = ["kick", "quiet start"]
+        if (rest.get("growth_per_s") or -np.inf) > max(s["growth_per_s"], 0.0):
+            kinds.reverse()
+        files = {"kick": f"{tag}_kick.h5", "quiet start": f"{tag}_free.h5"}
+        m = None
+        for kind in kinds:
+            for kick in KICK_S if kind == "kick" else (0.0,):
+                new = free_response(
+                    free_session, work / files[kind], kind, velocity, f_c, g_c, kick_s=kick
+                )
+                if m is None or new.growth_per_s is not None:
+                    m = new
+                if new.growth_per_s is not None and "never reached" not in new.note:
+                    break
+            if m.growth_per_s is not None:
+                break
     else:
         free_session = FreeResponseSession(cfg, compensator=comp)
         m = free_response(free_session, work / f"{tag}_free.h5", "ring-down", velocity, f_c)
     return Result(
         v, gate.label, s["small_amplitude"], s["growth_per_s"], s["critical_hz"],
         tuple(s["growth_band_per_s"]), rest.get("growth_per_s"), rest.get("critical_hz"),
-        gate.passed, finished, abort_s, slope, m, deciding["modes"],
+        gate.passed, finished, abort_s, slope, m, deciding["modes"], gate.amplitude,
     )  # fmt: skip
 
 
@@ -447,8 +523,8 @@ def table_lines(results: list[Result]) -> list[str]:
     """The validation table, one line per variant."""
     head = (
         f"{'variant':<30} {'verdict':<9} {'pred g (1/s) @Hz':>18} {'band':>17} "
-        f"{'rest g @Hz':>15} {'excited run':>16} {'free response':>13} {'meas g @Hz':>15} "
-        f"{'env g':>7} {'err':>5} ok"
+        f"{'rest g @Hz':>15} {'excited run':>16} {'free response':>13} {'v/v_test':>8} "
+        f"{'meas g @Hz':>15} {'env g':>7} {'pred g':>7} {'err':>5} ok"
     )
     lines = [head, "-" * len(head)]
     for r in results:
@@ -459,11 +535,14 @@ def table_lines(results: list[Result]) -> list[str]:
         meas = "—" if m.growth_per_s is None else f"{m.growth_per_s:+.3f} @{m.freq_hz:.2f}"
         env = "—" if m.envelope_growth_per_s is None else f"{m.envelope_growth_per_s:+.3f}"
         err = "—" if r.growth_error is None else f"{100 * r.growth_error:.0f}%"
+        here = "—" if r.compared_growth is None else f"{r.compared_growth:+.3f}"
+        level = "—" if r.window_level is None else f"{r.window_level:.2f}"
         rest = "—" if r.rest_growth is None else f"{r.rest_growth:+.3f} @{r.rest_hz:.2f}"
         lines.append(
             f"{r.variant.name:<30} {r.verdict:<9} {r.predicted_growth:+8.3f} @{r.predicted_hz:6.2f}"
             f"  [{r.band[0]:+.3f},{r.band[1]:+.3f}] {rest:>15} {run:>16} {m.kind:>13} "
-            f"{meas:>15} {env:>7} {err:>5} {'yes' if r.meets_target() else 'NO'}"
+            f"{level:>8} {meas:>15} {env:>7} {here:>7} {err:>5} "
+            f"{'yes' if r.meets_target() else 'NO'}"
         )
         if m.limit_cycle and m.limit_cycle.get("steady"):
             lc = m.limit_cycle
@@ -474,6 +553,18 @@ def table_lines(results: list[Result]) -> list[str]:
         if m.note:
             lines.append(f"{'':<30} {m.note}")
     return lines
+
+
+#: how to read the table (printed under it by the benchmark)
+LEGEND = (
+    "pred g @Hz, band: the gate's verdict at the test amplitude; rest g: the loop at rest.",
+    "v/v_test: the free-response window's RMS velocity over the test's (largest actuator).",
+    "meas g: the measured growth (matrix pencil), env g: the envelope's; pred g: the gate's "
+    "loop linearised at the window's RMS velocities, same mode (the comparison rule: a "
+    "nonlinear loop's growth depends on its amplitude); err: |meas g − pred g| / |pred g|.",
+    "Target: stable → steady; unstable → diverges, meas g > 0 and err ≤ 25 %; marginal → "
+    "band straddles 0 and meas g within the window's band ± 0.03/s.",
+)
 
 
 def confusion(results: list[Result]) -> dict:
