@@ -10,6 +10,10 @@ uncompensated and compensated with the payload aboard or on the bare table, feed
 in ``benchmarks/stability_validation.py``. Results are also written as JSON
 (``--json FILE``).
 
+``--eig-threads`` instead measures, in one process, the gate's eigenvalue solves and a
+whole gate call with OpenBLAS limited to one thread around them (as the product does) against
+its default thread count, and prints the ratios.
+
 ``--make-compensators`` first identifies the compensators the variants use (``rths
 compensate`` with each example's ``[compensation]`` settings, payload on and off) and
 stores them in ``tests/rtloop/data`` (about a minute each).
@@ -54,6 +58,65 @@ def make_compensators() -> None:
             print(f"{path.name}: {time.perf_counter() - t0:.0f} s")
 
 
+def eig_threads(repeats: int = 5) -> None:
+    """Time the gate's eigenvalue solves and a whole gate call on the 6-DOF loop with 8 ms
+    added delay: OpenBLAS limited to one thread around the solves (the product) against the
+    process's default thread count (the baseline), alternating, in this one process."""
+    import contextlib
+    import statistics
+
+    import numpy as np
+
+    import rths.analysis.stability as stab
+    from rths.rtloop.gate import loop_model, loop_plant
+
+    v = sv.Variant("6dof", "payload on", 0.3, 8.0)
+    cfg = sv.variant_config(v)
+    probe = sv.RTHSSession(cfg)
+    session = sv.RTHSSession(cfg, compensator=sv.variant_compensator(v, probe.setup.actuators,
+                                                                     probe.setup.fs))  # fmt: skip
+    model = loop_model(session.setup, loop_plant(session.setup, session.backend.linear_model(
+        forces=True)))  # fmt: skip
+    d = session.backend.io_delay
+    mats = [model.matrix(D, g) for D, g in stab.ModelUncertainty().grid(d)]
+    controls = stab._openblas_thread_controls()
+    threads = [get() for get, _ in controls]
+    print(f"{len(mats)} loop matrices of {mats[0].shape[0]} states; OpenBLAS threads {threads}")
+    with stab._one_blas_thread():
+        p1 = np.sort_complex(np.linalg.eigvals(mats[0]))
+    p0 = np.sort_complex(np.linalg.eigvals(mats[0]))
+    print(f"nominal loop's poles, one thread vs default: max |Δ| = {np.max(np.abs(p1 - p0)):.1e}")
+
+    def solves(limit: bool) -> float:
+        ctx = stab._one_blas_thread if limit else contextlib.nullcontext
+        t0 = time.perf_counter()
+        for Z in mats:
+            with ctx():
+                np.linalg.eigvals(Z)
+        return time.perf_counter() - t0
+
+    def gate(limit: bool) -> float:
+        saved = stab._one_blas_thread
+        if not limit:
+            stab._one_blas_thread = contextlib.nullcontext  # the baseline: default threads
+        try:
+            t0 = time.perf_counter()
+            session.gate()
+            return time.perf_counter() - t0
+        finally:
+            stab._one_blas_thread = saved
+
+    cases = (("eig solves", solves, repeats), ("whole gate", gate, max(2, repeats // 2)))
+    for name, fun, n in cases:
+        times = {True: [], False: []}
+        for _ in range(n):
+            for limit in (False, True):
+                times[limit].append(fun(limit))
+        base, one = statistics.median(times[False]), statistics.median(times[True])
+        print(f"{name}: default threads {base:.3f} s, one thread {one:.3f} s (medians of {n}); "
+              f"ratio default / one thread = {base / one:.1f}")  # fmt: skip
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--subset", action="store_true", help="only the CI subset (8 variants)")
@@ -62,7 +125,15 @@ def main(argv=None) -> int:
     ap.add_argument("--work", type=Path, default=None, help="folder for the run records")
     ap.add_argument("--json", type=Path, default=None, help="write the results here")
     ap.add_argument("--make-compensators", action="store_true")
+    ap.add_argument(
+        "--eig-threads",
+        action="store_true",
+        help="only time the gate's eigenvalue solves on one BLAS thread vs default",
+    )
     args = ap.parse_args(argv)
+    if args.eig_threads:
+        eig_threads()
+        return 0
     if args.make_compensators:
         make_compensators()
     variants = sv.SUBSET if args.subset else sv.VARIANTS

@@ -9,6 +9,7 @@ import pytest
 
 from rths.analysis.modes import plane_modes
 from rths.analysis.stability import (
+    SampledLoopModel,
     compensated_transfer,
     complementary_loop,
     delay_margin,
@@ -255,3 +256,31 @@ def test_gain_and_delay_margins_cross_where_the_closed_form_does():
     assert operating_point(model, D_cross + 1.5, name="t", source="s").verdict == "unstable"
     assert classify((-0.2, -0.1)) == "stable" and classify((-0.1, 0.1)) == "marginal"
     assert classify((0.1, 0.2)) == "unstable"
+
+
+def test_the_loop_solves_run_on_one_blas_thread_and_restore_the_count():
+    import rths.analysis.stability as stab
+
+    controls = stab._openblas_thread_controls()
+    if not controls:
+        pytest.skip("no OpenBLAS in this process (another BLAS: nothing to limit)")
+    get = controls[0][0]
+    before = get()
+    seen = []
+    with pytest.raises(RuntimeError):
+        with stab._one_blas_thread():
+            seen.append(get())
+            raise RuntimeError("inside")
+    assert seen == [1] and get() == before  # restored after an error too
+    # the same poles as an unrestricted solve
+    plant = StateSpace(
+        np.array([[0.0, 1.0], [-400.0, -2.0]]), np.array([[0.0], [400.0]]),
+        np.array([[50.0, 0.0], [1.0, 0.0]]), np.zeros((2, 1)),
+    )  # fmt: skip
+    numerical = StateSpace(-np.eye(1), np.eye(1), np.eye(1), np.zeros((1, 1)))
+    model = SampledLoopModel(plant, numerical, 100.0)
+    Z = model.matrix(2.0)
+    np.testing.assert_allclose(
+        np.sort_complex(model.poles(2.0)), np.sort_complex(np.linalg.eigvals(Z)), atol=1e-12
+    )
+    assert get() == before

@@ -22,6 +22,10 @@ poles of the complete sampled loop (:func:`sampled_loop_poles`).
 
 from __future__ import annotations
 
+import ctypes
+import functools
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -252,6 +256,62 @@ def delay_margin(freq: np.ndarray, P: np.ndarray, N: np.ndarray) -> DelayMargin:
     return best
 
 
+#: (get, set) thread-count entry points of the OpenBLAS builds numpy and scipy ship
+_OPENBLAS_THREAD_SYMBOLS = (
+    ("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
+    ("openblas_get_num_threads64_", "openblas_set_num_threads64_"),
+    ("openblas_get_num_threads", "openblas_set_num_threads"),
+)
+
+
+@functools.cache
+def _openblas_thread_controls() -> tuple:
+    """``(get, set)`` of every OpenBLAS loaded in this process (found by file name in
+    ``/proc/self/maps``); empty where there is none (another BLAS, another OS)."""
+    try:
+        with open("/proc/self/maps", encoding="utf-8") as fh:
+            paths = {
+                line.split()[-1] for line in fh if "openblas" in line.rsplit("/", 1)[-1].lower()
+            }
+    except OSError:
+        return ()
+    controls = []
+    for path in sorted(paths):
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for get_name, set_name in _OPENBLAS_THREAD_SYMBOLS:
+            if hasattr(lib, get_name) and hasattr(lib, set_name):
+                get, put = getattr(lib, get_name), getattr(lib, set_name)
+                get.restype, get.argtypes = ctypes.c_int, []
+                put.restype, put.argtypes = None, [ctypes.c_int]
+                controls.append((get, put))
+                break
+    return tuple(controls)
+
+
+@contextmanager
+def _one_blas_thread() -> Iterator[None]:
+    """OpenBLAS on one thread inside the block, its own count restored after.
+
+    The loop's eigenvalue solves (a few hundred states, dozens per verdict) are too small to
+    share between threads: on a machine whose cores are busy, OpenBLAS's spinning worker
+    threads made each solve ~15x slower than one thread (``benchmarks/
+    bench_stability_validation.py --eig-threads`` prints the ratio). Only these solves are
+    limited; the rest of the process keeps its BLAS threads.
+    """
+    controls = _openblas_thread_controls()
+    saved = [get() for get, _ in controls]
+    for _, put in controls:
+        put(1)
+    try:
+        yield
+    finally:
+        for (_, put), n in zip(controls, saved, strict=True):
+            put(n)
+
+
 @dataclass(frozen=True, eq=False)
 class SampledLoop:
     """The complete sampled RTHS loop as one discrete-time system."""
@@ -429,12 +489,15 @@ class SampledLoopModel:
 
     def poles(self, delay_samples: float = 1.0, gain: float = 1.0) -> np.ndarray:
         """Eigenvalues of :meth:`matrix`."""
-        return np.linalg.eigvals(self.matrix(delay_samples, gain))
+        Z = self.matrix(delay_samples, gain)
+        with _one_blas_thread():  # small dense solves: one BLAS thread is faster
+            return np.linalg.eigvals(Z)
 
     def loop(self, delay_samples: float = 1.0, gain: float = 1.0) -> SampledLoop:
         """The loop at that delay and gain as a :class:`SampledLoop`."""
         Z = self.matrix(delay_samples, gain)
-        poles = np.linalg.eigvals(Z)
+        with _one_blas_thread():  # small dense solves: one BLAS thread is faster
+            poles = np.linalg.eigvals(Z)
         rho = float(np.max(np.abs(poles))) if poles.size else 0.0
         return SampledLoop(Z, poles, rho, rho < 1.0, self.fs)
 
