@@ -446,13 +446,14 @@ def free_response(
     if session.backend.linear_model() is not None:
         m.predicted_here = predicted_at(session, m.velocity_rms)
     if kind != "quiet start" and not o.aborted:
-        m.limit_cycle = _limit_cycle(X, fs, t1)
+        m.limit_cycle = _limit_cycle(X, fs, t0)  # the record's last 20 s, all free
     return m
 
 
 def _limit_cycle(X: np.ndarray, fs: float, after_s: float) -> dict | None:
-    """A steady oscillation at the end of a free response (last 20 s): its frequency, RMS
-    of the leading channel and the envelope's coefficient of variation."""
+    """A steady oscillation at the end of a free response (its last 20 s, all after
+    ``after_s``, when the response is free): its frequency, RMS of the leading channel and
+    the envelope's coefficient of variation."""
     import scipy.signal
 
     n = round(20.0 * fs)
@@ -524,7 +525,7 @@ def table_lines(results: list[Result]) -> list[str]:
     head = (
         f"{'variant':<30} {'verdict':<9} {'pred g (1/s) @Hz':>18} {'band':>17} "
         f"{'rest g @Hz':>15} {'excited run':>16} {'free response':>13} {'v/v_test':>8} "
-        f"{'meas g @Hz':>15} {'env g':>7} {'pred g':>7} {'err':>5} ok"
+        f"{'meas g @Hz':>15} {'env g':>7} {'pred g':>7} {'err':>6} ok"
     )
     lines = [head, "-" * len(head)]
     for r in results:
@@ -535,13 +536,15 @@ def table_lines(results: list[Result]) -> list[str]:
         meas = "—" if m.growth_per_s is None else f"{m.growth_per_s:+.3f} @{m.freq_hz:.2f}"
         env = "—" if m.envelope_growth_per_s is None else f"{m.envelope_growth_per_s:+.3f}"
         err = "—" if r.growth_error is None else f"{100 * r.growth_error:.0f}%"
+        if m.kind == "ring-down" and r.growth_error is not None:
+            err = f"({err})"  # reported, not targeted (LEGEND)
         here = "—" if r.compared_growth is None else f"{r.compared_growth:+.3f}"
         level = "—" if r.window_level is None else f"{r.window_level:.2f}"
         rest = "—" if r.rest_growth is None else f"{r.rest_growth:+.3f} @{r.rest_hz:.2f}"
         lines.append(
             f"{r.variant.name:<30} {r.verdict:<9} {r.predicted_growth:+8.3f} @{r.predicted_hz:6.2f}"
             f"  [{r.band[0]:+.3f},{r.band[1]:+.3f}] {rest:>15} {run:>16} {m.kind:>13} "
-            f"{level:>8} {meas:>15} {env:>7} {here:>7} {err:>5} "
+            f"{level:>8} {meas:>15} {env:>7} {here:>7} {err:>6} "
             f"{'yes' if r.meets_target() else 'NO'}"
         )
         if m.limit_cycle and m.limit_cycle.get("steady"):
@@ -564,6 +567,9 @@ LEGEND = (
     "nonlinear loop's growth depends on its amplitude); err: |meas g − pred g| / |pred g|.",
     "Target: stable → steady; unstable → diverges, meas g > 0 and err ≤ 25 %; marginal → "
     "band straddles 0 and meas g within the window's band ± 0.03/s.",
+    "(err): a ring-down's, reported, not targeted: a loop predicted stable rings down onto the "
+    "small-amplitude limit cycle the gate warns of (growth ≈ 0 there, the modes it shows are "
+    "the cycle's and its harmonics), where a relative error of rates near zero says little.",
 )
 
 

@@ -1,9 +1,10 @@
 """The stability verdict against runs (slow): the CI subset of the validation set of
 ``benchmarks/stability_validation.py`` — predicted by the gate, then run with ``--force``
-on the virtual lab and measured from free responses (quiet start or ring-down). Every loop
-predicted stable runs steady, every loop predicted unstable diverges with its measured
-growth within 25 % of the prediction, a marginal verdict only where the band straddles
-zero. The full set (29 loops) is ``benchmarks/bench_stability_validation.py``."""
+on the virtual lab and measured from free responses (quiet start, kick or ring-down). Every
+loop predicted stable runs steady, every loop predicted unstable diverges with its measured
+growth within 25 % of the prediction at the amplitude the window measured (the harness's
+comparison rule), a marginal verdict only where the band straddles zero. The full set (29
+loops) is ``benchmarks/bench_stability_validation.py``."""
 
 from __future__ import annotations
 
