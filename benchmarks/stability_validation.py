@@ -41,7 +41,9 @@ growth rate. The measured growth is therefore compared with the gate's loop line
 the RMS velocities measured in the window (:func:`predicted_at`; the same mode: nearest
 frequency), for growing and decaying windows alike, and a marginal loop's measured growth
 with that operating point's band. The window is kept near the test's level (the deciding
-operating point), so this is the verdict's own prediction evaluated where it was measured.
+operating point; a loop that aborts before reaching it is measured just before the abort,
+column ``v/v_test``), so this is the verdict's own prediction evaluated where it was
+measured.
 
 The harness (not the product) switches the exciter off: :class:`FreeResponseSession`.
 Targets (issue 13 item 3): every loop predicted stable runs steady; every loop predicted
@@ -308,9 +310,7 @@ def excited_run(session: RTHSSession, path: Path) -> tuple[bool, float | None, f
     return True, None, slope
 
 
-def _window_modes(
-    X: np.ndarray, fs: float, t0: float, t1: float, *, growing: bool = False
-):  # fmt: skip
+def _window_modes(X: np.ndarray, fs: float, t0: float, t1: float, *, growing: bool = False):
     """The least-damped confirmed mode of ``X`` in ``[t0, t1]`` s — the one that dominates
     a free response's envelope. Model orders from high to low: a short window of few
     channels holds too few samples for the high ones (they split its mode in two). For a
