@@ -10,12 +10,45 @@ stops only the display (the loop's clocks drop it, see :mod:`rths.rtloop.clocks`
 
 from __future__ import annotations
 
-from typing import Protocol
+from collections.abc import Iterable, Iterator, Sized
+from contextlib import contextmanager
+from typing import Protocol, TypeVar
 
-__all__ = ["ProgressCallback"]
+__all__ = ["ProgressCallback", "counted", "step"]
+
+T = TypeVar("T")
 
 
 class ProgressCallback(Protocol):
     """``progress(stage, done, total)``: see the module notes."""
 
     def __call__(self, stage: str, done: int, total: int) -> None: ...
+
+
+@contextmanager
+def step(progress: ProgressCallback | None, stage: str) -> Iterator[None]:
+    """One indivisible piece of long work as its own stage: ``(stage, 0, 1)`` on entry and
+    ``(stage, 1, 1)`` when the block finishes (nothing more when it raises).
+
+    ``with step(progress, "support reduction"): system = reduce(...)``; ``progress=None``
+    reports nothing.
+    """
+    if progress is not None:
+        progress(stage, 0, 1)
+    yield
+    if progress is not None:
+        progress(stage, 1, 1)
+
+
+def counted(progress: ProgressCallback | None, stage: str, items: Iterable[T]) -> Iterator[T]:
+    """Iterate over ``items`` (a sized collection) reporting ``(stage, k, n)`` before item
+    ``k`` and ``(stage, n, n)`` after the last: ``for name in counted(progress, "design",
+    names): ...``; ``progress=None`` only iterates."""
+    seq = list(items) if not isinstance(items, Sized) else items
+    n = len(seq)
+    for k, item in enumerate(seq):
+        if progress is not None:
+            progress(stage, k, n)
+        yield item
+    if progress is not None:
+        progress(stage, n, n)

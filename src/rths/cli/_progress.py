@@ -1,10 +1,11 @@
 """The one progress display of the long commands: a :class:`rths.progress.ProgressCallback`
 drawn with rich on stderr.
 
-One line per stage (description, bar, percentage, time left), transient (cleared when the
-command ends), disabled by ``--json`` (stdout is then the result alone), and stopping it
-never fails: a terminal that went away (hang-up) leaves nothing to clear, and the command's
-own outcome is what is reported.
+One line per stage (a spinner while it runs, description, bar, percentage, time left; an
+indivisible step, :func:`rths.progress.step`, is a line whose spinner turns into a tick),
+transient (cleared when the command ends), disabled by ``--json`` (stdout is then the result
+alone) and when stderr is not a terminal (a log file or a pipe gets no bar), and stopping it never fails: a terminal that went away (hang-up) leaves nothing to
+clear, and the command's own outcome is what is reported.
 """
 
 from __future__ import annotations
@@ -21,16 +22,24 @@ class ProgressDisplay:
 
     def __init__(self, enabled: bool = True):
         from rich.console import Console
-        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+        from rich.progress import (
+            BarColumn,
+            Progress,
+            SpinnerColumn,
+            TextColumn,
+            TimeRemainingColumn,
+        )
 
+        console = Console(stderr=True)
         self._bar = Progress(
+            SpinnerColumn(finished_text="✓"),
             TextColumn("{task.description:<28}"),
             BarColumn(),
             TextColumn("{task.percentage:>3.0f}%"),
             TimeRemainingColumn(),
-            console=Console(stderr=True),
+            console=console,
             transient=True,
-            disable=not enabled,
+            disable=not (enabled and console.is_terminal),
         )
         self._tasks: dict[str, int] = {}
 

@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from rths.cli._common import OVERWRITE_HELP, emit_json, output_folder, user_errors
+from rths.progress import step
 
 __all__ = ["print_plan_summary", "register"]
 
@@ -65,13 +66,16 @@ def analyze_command(
     marked), lateral-only coupling, TPHS with transfer-system delays, the predicted table
     motion, and summary.json.
     """
+    from rths.cli._progress import ProgressDisplay
     from rths.io.config import load_config
     from rths.models.notional import notional_from_config
     from rths.report.planning import planning_report
 
-    system = notional_from_config(load_config(config))  # refuse a bad config before folders
-    output_folder(out, "analyze", overwrite).claim()
-    summary = planning_report(config, out, system=system)
+    with ProgressDisplay(enabled=not as_json) as progress:
+        with step(progress, "support model"):  # a bad config is refused before any folder
+            system = notional_from_config(load_config(config))
+        output_folder(out, "analyze", overwrite).claim()
+        summary = planning_report(config, out, system=system, progress=progress)
     if as_json:
         emit_json(summary)
     else:

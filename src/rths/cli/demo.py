@@ -96,7 +96,7 @@ def run_demo(
     summary: dict = {"config": str(config), "name": cfg.name}
     with ProgressDisplay(enabled=progress) as bar:
         bar(_DEMO_STAGE, 0, n_steps)
-        plan = planning_report(config, out / "plan")
+        plan = planning_report(config, out / "plan", progress=bar)
         summary["plan"] = {
             k: plan[k]
             for k in ("coupled_modes_hz", "darby_error_db_at_modes", "tphs_vs_coupled_max_rel_err")
@@ -136,7 +136,9 @@ def run_demo(
         stab_dir = ensure_out_dir(out / "stability")
         session = RTHSSession(cfg, compensator=comp_run.compensator, backend_url=backend_url)
         paced = session.backend.compiled_plant.__func__ is Backend.compiled_plant
-        stab, gate = stability_report(session, session.backend.interface_height, stab_dir)
+        stab, gate = stability_report(
+            session, session.backend.interface_height, stab_dir, progress=bar
+        )
         stab_png = stab_dir / "stability.png"
         summary["stability"] = stab
         say(f"stability: {verdict_line(gate)}")

@@ -312,11 +312,13 @@ def design_command(
     test's spectrum, under the high-frequency policy; prints per actuator the predicted
     tracking error, equivalent delay, gain up to Nyquist, J2 and above-band ratios.
     """
+    from rths.cli._progress import ProgressDisplay
     from rths.cli.compensate import predicted_line, settings_with_options
     from rths.cli.fit import load_frf_file
     from rths.io.config import CompensationConfig, TestSettings
     from rths.io.config_lab import ConvertersConfig, IdentificationConfig
     from rths.io.jsonfile import write_json
+    from rths.progress import step
     from rths.transfer.above_band import NoiseFloors
     from rths.transfer.compensation import Compensator
     from rths.transfer.design import (
@@ -430,14 +432,17 @@ def design_command(
         spectrum = spectrum.with_noise(extra, f"a {desired_noise:.3g} m RMS desired-noise floor")
 
     spectrum = spectrum.with_floor(settings.spectrum_floor)
-    design = design_from_plants(
-        freq, plant, weight, acts, fs, spectrum, options,
-        info={"source": "rths design", **facts}, coherence=None if c0 is None else weight,
-    )  # fmt: skip
-    folder.claim()
-    out_dir = out
-    comp_path = design.compensator.save(out_dir / "compensator.json")
-    png = _figure(design, freq, plant, out_dir)
+    with ProgressDisplay(enabled=not as_json) as progress:
+        design = design_from_plants(
+            freq, plant, weight, acts, fs, spectrum, options,
+            info={"source": "rths design", **facts}, coherence=None if c0 is None else weight,
+            progress=progress,
+        )  # fmt: skip
+        folder.claim()
+        out_dir = out
+        comp_path = design.compensator.save(out_dir / "compensator.json")
+        with step(progress, "figure"):
+            png = _figure(design, freq, plant, out_dir)
     result = {
         **design.summary(),
         "fs": fs,

@@ -163,9 +163,11 @@ def fit_command(
     partial_coherence, output_names, input_names, output_units, input_units, fs.
     Writes fit.json (schema rths.fit v1) and fit_bode.png into --out.
     """
+    from rths.cli._progress import ProgressDisplay
     from rths.io.fitfile import FIT_SCHEMA, FIT_SCHEMA_VERSION
     from rths.io.frffile import read_frf_file
     from rths.models.lti import Port
+    from rths.progress import step
     from rths.signals.fitting import check_fit_size, fit_transfer_function
 
     if weight not in _WEIGHTS:
@@ -197,22 +199,27 @@ def fit_command(
     check_fit_size(d.freq, w, num_order=num_order, den_order=den_order, band=band, fit_delay=delay)
     folder = output_folder(out, "fit", overwrite)
     out_dir = out
-    fit = fit_transfer_function(
-        d.freq,
-        h,
-        num_order,
-        den_order,
-        w,
-        band=band,
-        fixed_delay=tau_fixed,
-        fit_delay=delay,
-        max_delay=max_delay,
-        input=Port(*ins[i]),
-        output=Port(*outs[o]),
-    )
-    title = f"{outs[o][0]} / {ins[i][0]}: num {num_order}, den {den_order}"
-    folder.claim()
-    png = _bode(out_dir / "fit_bode.png", d.freq, h, c, fit, band, title) if plots else None
+    with ProgressDisplay(enabled=not as_json) as progress:
+        fit = fit_transfer_function(
+            d.freq,
+            h,
+            num_order,
+            den_order,
+            w,
+            band=band,
+            fixed_delay=tau_fixed,
+            fit_delay=delay,
+            max_delay=max_delay,
+            input=Port(*ins[i]),
+            output=Port(*outs[o]),
+            progress=progress,
+        )
+        title = f"{outs[o][0]} / {ins[i][0]}: num {num_order}, den {den_order}"
+        folder.claim()
+        png = None
+        if plots:
+            with step(progress, "figure"):
+                png = _bode(out_dir / "fit_bode.png", d.freq, h, c, fit, band, title)
     result = {
         "schema": FIT_SCHEMA,
         "schema_version": FIT_SCHEMA_VERSION,

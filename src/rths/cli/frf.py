@@ -35,6 +35,7 @@ import typer
 
 from rths.cli._common import OVERWRITE_HELP, emit_json, output_folder, user_errors
 from rths.errors import DataError
+from rths.progress import step
 
 __all__ = ["register"]
 
@@ -112,62 +113,11 @@ def _warnings(est, band, nperseg_given: bool) -> list[str]:
     return notes
 
 
-@user_errors
-def frf_command(
-    file: Path = typer.Argument(
-        ..., help="Time records: .mat (v5/v7.3), .csv, .h5 (plain or rths run.h5) or .uff."
-    ),
-    inputs: str = typer.Option(
-        ..., "--input", help="Input (reference) channel(s), comma-separated.", metavar="NAMES"
-    ),
-    outputs: str = typer.Option(
-        ..., "--output", help="Output (response) channel(s), comma-separated.", metavar="NAMES"
-    ),
-    fs: float | None = typer.Option(
-        None, "--fs", help="Sample rate (Hz) for files that do not give one."
-    ),
-    nperseg: int | None = typer.Option(
-        None,
-        "--nperseg",
-        help="Welch segment length (samples); default: the finest power of two with ≥ 32 averages.",
-    ),
-    band: tuple[float, float] | None = typer.Option(
-        None,
-        "--band",
-        help="Band (Hz) of the drop/delay metrics; default: where the input is excited.",
-        metavar="LO HI",
-    ),
-    out: Path = typer.Option(..., "--out", help="Folder for frf.uff, frf.npz, frf.json, figures."),
-    overwrite: bool = typer.Option(False, "--overwrite", help=OVERWRITE_HELP),
-    plots: bool = typer.Option(True, "--plots/--no-plots", help="Write the figures."),
-    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
-) -> None:
-    """Estimate the H1 FRF (and coherence) of time records from a lab's own files.
-
-    Channels are given by name (MAT variable or struct path, a Simulink signal label, a
-    dSPACE channel name, a CSV header, an HDF5 dataset path, a run-record channel);
-    several inputs give a MIMO estimate. Writes frf.uff (UFF 58, read by rths fit), frf.npz,
-    frf.json and Bode/coherence figures into --out.
-    """
-    from rths.analysis.tracking import frf_metrics
-    from rths.io.atomic import write_with
-    from rths.io.frffile import write_frf_npz
-    from rths.io.timeseries import read_time_records
-    from rths.io.uff import write_frf
+def _estimate(rec, ins: list[str], nperseg: int | None, progress):
+    """The H1 estimate of ``rec`` (inputs first): ``(estimate, nperseg, how it was chosen)``."""
     from rths.models.lti import Port
-    from rths.signals.frf import MIN_AVERAGES, coherence_matrix, default_nperseg, estimate_frf
+    from rths.signals.frf import MIN_AVERAGES, default_nperseg, estimate_frf
 
-    ins = _names(inputs, "--input")
-    outs = _names(outputs, "--output")
-    both = sorted(set(ins) & set(outs))
-    if both:
-        raise DataError(f"channel(s) {both} given as input and as output")
-    if fs is not None and not (np.isfinite(fs) and fs > 0):
-        raise DataError(f"must be a positive sample rate, got {fs}", where="--fs")
-    if nperseg is not None and nperseg < 16:
-        raise DataError(f"must be at least 16 samples, got {nperseg}", where="--nperseg")
-    folder = output_folder(out, "frf", overwrite)
-    rec = read_time_records(file, ins + outs, fs=fs)
     n_in = len(ins)
     if nperseg is None:
         seg = default_nperseg(rec.n_samples, n_in)
@@ -184,38 +134,27 @@ def frf_command(
                 where="--nperseg",
             )
     ports = [Port(n, u) for n, u in zip(rec.names, rec.units, strict=True)]
-    est = estimate_frf(
-        rec.x[:, :n_in],
-        rec.x[:, n_in:],
-        rec.fs,
-        nperseg=seg,
-        input_ports=ports[:n_in],
-        output_ports=ports[n_in:],
-    )
+    with step(progress, "H1 estimate"):
+        est = estimate_frf(
+            rec.x[:, :n_in],
+            rec.x[:, n_in:],
+            rec.fs,
+            nperseg=seg,
+            input_ports=ports[:n_in],
+            output_ports=ports[n_in:],
+        )
+    return est, seg, rule
+
+
+def _write_outputs(est, rec, band_hz, n_pairs: int, out_dir: Path, plots: bool, progress):
+    """Write frf.uff, frf.npz and (``plots``) the figures; returns ``{kind: path}``."""
+    from rths.io.atomic import write_with
+    from rths.io.frffile import write_frf_npz
+    from rths.io.uff import write_frf
+    from rths.signals.frf import coherence_matrix
+
+    n_in = len(est.inputs)
     df = float(est.freq[1] - est.freq[0])
-    if band is None:
-        band_hz = _default_band(rec.x[:, :n_in], rec.fs, seg)
-        band_source = "input spectrum (first line to 20 dB below its maximum)"
-    else:
-        band_hz = _check_band(band, rec.fs, df)
-        band_source = "--band"
-    sel = (est.freq >= band_hz[0]) & (est.freq <= band_hz[1])
-    pairs = []
-    for o, op in enumerate(est.outputs):
-        for i, ip in enumerate(est.inputs):
-            m = frf_metrics(est.freq, est.H[:, o, i], drop_band=band_hz, delay_band=band_hz)
-            entry = {
-                "output": op.name,
-                "input": ip.name,
-                **m,
-                "mean_coherence": float(est.coherence[sel, o, i].mean()),
-            }
-            if n_in > 1:
-                entry["mean_partial_coherence"] = float(est.partial_coherence[sel, o, i].mean())
-            pairs.append(entry)
-    warnings = _warnings(est, band_hz, nperseg is not None)
-    folder.claim()
-    out_dir = out
     estimate = f"H1 {est.nperseg} samples/segment, {est.n_averages} averages, hann"
     outs_p = [(p.name, p.unit) for p in est.outputs]
     ins_p = [(p.name, p.unit) for p in est.inputs]
@@ -254,9 +193,11 @@ def frf_command(
             },
         ),
     }
-    if plots:
-        from rths.report.frf_figures import frf_bode_figure, frf_coherence_figure
+    if not plots:
+        return files
+    from rths.report.frf_figures import frf_bode_figure, frf_coherence_figure
 
+    with step(progress, "figures"):
         names_o = [p.name for p in est.outputs]
         names_i = [p.name for p in est.inputs]
         files["bode"] = frf_bode_figure(
@@ -269,7 +210,7 @@ def frf_command(
             band=band_hz,
             title=f"H1 of {rec.path.name}: {df:.3g} Hz lines, {est.n_averages} averages",
         )
-        if len(pairs) > 1:
+        if n_pairs > 1:
             files["coherence"] = frf_coherence_figure(
                 out_dir / "frf_coherence.png",
                 coherence_matrix(est, band_hz),
@@ -277,7 +218,93 @@ def frf_command(
                 inputs=names_i,
                 band=band_hz,
             )
+    return files
+
+
+@user_errors
+def frf_command(
+    file: Path = typer.Argument(
+        ..., help="Time records: .mat (v5/v7.3), .csv, .h5 (plain or rths run.h5) or .uff."
+    ),
+    inputs: str = typer.Option(
+        ..., "--input", help="Input (reference) channel(s), comma-separated.", metavar="NAMES"
+    ),
+    outputs: str = typer.Option(
+        ..., "--output", help="Output (response) channel(s), comma-separated.", metavar="NAMES"
+    ),
+    fs: float | None = typer.Option(
+        None, "--fs", help="Sample rate (Hz) for files that do not give one."
+    ),
+    nperseg: int | None = typer.Option(
+        None,
+        "--nperseg",
+        help="Welch segment length (samples); default: the finest power of two with ≥ 32 averages.",
+    ),
+    band: tuple[float, float] | None = typer.Option(
+        None,
+        "--band",
+        help="Band (Hz) of the drop/delay metrics; default: where the input is excited.",
+        metavar="LO HI",
+    ),
+    out: Path = typer.Option(..., "--out", help="Folder for frf.uff, frf.npz, frf.json, figures."),
+    overwrite: bool = typer.Option(False, "--overwrite", help=OVERWRITE_HELP),
+    plots: bool = typer.Option(True, "--plots/--no-plots", help="Write the figures."),
+    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
+) -> None:
+    """Estimate the H1 FRF (and coherence) of time records from a lab's own files.
+
+    Channels are given by name (MAT variable or struct path, a Simulink signal label, a
+    dSPACE channel name, a CSV header, an HDF5 dataset path, a run-record channel);
+    several inputs give a MIMO estimate. Writes frf.uff (UFF 58, read by rths fit), frf.npz,
+    frf.json and Bode/coherence figures into --out.
+    """
+    from rths.analysis.tracking import frf_metrics
+    from rths.cli._progress import ProgressDisplay
+    from rths.io.timeseries import read_time_records
+
+    ins = _names(inputs, "--input")
+    outs = _names(outputs, "--output")
+    both = sorted(set(ins) & set(outs))
+    if both:
+        raise DataError(f"channel(s) {both} given as input and as output")
+    if fs is not None and not (np.isfinite(fs) and fs > 0):
+        raise DataError(f"must be a positive sample rate, got {fs}", where="--fs")
+    if nperseg is not None and nperseg < 16:
+        raise DataError(f"must be at least 16 samples, got {nperseg}", where="--nperseg")
+    folder = output_folder(out, "frf", overwrite)
+    n_in = len(ins)
+    with ProgressDisplay(enabled=not as_json) as progress:
+        with step(progress, "reading records"):
+            rec = read_time_records(file, ins + outs, fs=fs)
+        est, seg, rule = _estimate(rec, ins, nperseg, progress)
+        df = float(est.freq[1] - est.freq[0])
+        if band is None:
+            band_hz = _default_band(rec.x[:, :n_in], rec.fs, seg)
+            band_source = "input spectrum (first line to 20 dB below its maximum)"
+        else:
+            band_hz = _check_band(band, rec.fs, df)
+            band_source = "--band"
+        sel = (est.freq >= band_hz[0]) & (est.freq <= band_hz[1])
+        pairs = []
+        for o, op in enumerate(est.outputs):
+            for i, ip in enumerate(est.inputs):
+                m = frf_metrics(est.freq, est.H[:, o, i], drop_band=band_hz, delay_band=band_hz)
+                entry = {
+                    "output": op.name,
+                    "input": ip.name,
+                    **m,
+                    "mean_coherence": float(est.coherence[sel, o, i].mean()),
+                }
+                if n_in > 1:
+                    entry["mean_partial_coherence"] = float(est.partial_coherence[sel, o, i].mean())
+                pairs.append(entry)
+        warnings = _warnings(est, band_hz, nperseg is not None)
+        folder.claim()
+        out_dir = out
+        files = _write_outputs(est, rec, band_hz, len(pairs), out_dir, plots, progress)
     files["json"] = out_dir / "frf.json"
+    outs_p = [(p.name, p.unit) for p in est.outputs]
+    ins_p = [(p.name, p.unit) for p in est.inputs]
     result = {
         "file": str(rec.path),
         "format": rec.format,

@@ -26,6 +26,7 @@ from pathlib import Path
 import typer
 
 from rths.cli._common import OVERWRITE_HELP, emit_json, output_folder, to_json, user_errors
+from rths.progress import ProgressCallback, step
 
 __all__ = ["register", "stability_report", "verdict_line"]
 
@@ -54,25 +55,31 @@ def verdict_line(gate) -> str:
     return line
 
 
-def stability_report(session, interface_height: float, out_dir: Path) -> tuple[dict, object]:
+def stability_report(
+    session, interface_height: float, out_dir: Path, progress: ProgressCallback | None = None
+) -> tuple[dict, object]:
     """Verdict and evidence of ``session``'s loop; writes ``stability.json`` and
-    ``stability.png`` to ``out_dir``. Returns ``(summary, gate)``."""
+    ``stability.png`` to ``out_dir``. Returns ``(summary, gate)``. ``progress`` sees the
+    steps ``"stability verdict"``, ``"stability evidence"`` and ``"stability figure"``."""
     from rths.io.atomic import write_text
     from rths.lab.loop_check import loop_check
     from rths.report.stability_figures import robustness_figure
 
-    gate = session.gate()
-    evidence, freq, curves = loop_check(
-        session.backend, session.system, interface_height, session.compensator,
-        amplitude=gate.amplitude,
-    )  # fmt: skip
+    with step(progress, "stability verdict"):
+        gate = session.gate()
+    with step(progress, "stability evidence"):
+        evidence, freq, curves = loop_check(
+            session.backend, session.system, interface_height, session.compensator,
+            amplitude=gate.amplitude,
+        )  # fmt: skip
     run_gate = gate.summary()
     summary = {k: run_gate.get(k) for k in TOP_KEYS}
     summary["run_gate"] = run_gate
     summary["evidence"] = evidence
     files = [str(out_dir / "stability.json")]
     if curves:
-        files.insert(0, str(robustness_figure(out_dir / "stability.png", freq, curves)))
+        with step(progress, "stability figure"):
+            files.insert(0, str(robustness_figure(out_dir / "stability.png", freq, curves)))
     summary["files"] = files
     write_text(out_dir / "stability.json", to_json(summary) + "\n")
     return summary, gate
@@ -96,6 +103,7 @@ def stability_command(
     the verdict `rths run` gates on; exit 2 when a compensator is given and the gate would
     refuse it.
     """
+    from rths.cli._progress import ProgressDisplay
     from rths.errors import DataError, StabilityError
     from rths.io.config import load_config
     from rths.rtloop.session import RTHSSession
@@ -111,9 +119,11 @@ def stability_command(
     folder = output_folder(out, "stability", overwrite)
     out_dir = out
     session = RTHSSession(cfg, compensator=comp, backend_url=backend_url)
-    with session:
+    with session, ProgressDisplay(enabled=not as_json) as progress:
         folder.claim()
-        summary, gate = stability_report(session, session.backend.interface_height, out_dir)
+        summary, gate = stability_report(
+            session, session.backend.interface_height, out_dir, progress
+        )
     if as_json:
         emit_json(summary)
     else:

@@ -383,6 +383,7 @@ def run_compensation(
             design = design_from_plants(
                 unc.freq, plant, coh * shape, names, fs, spectrum, options,
                 info={"drive": drive, "noise_floors": noise.summary(fs)}, coherence=coh,
+                progress=progress, stage=f"compensator design {it}",
             )  # fmt: skip
         except StabilityError as exc:
             cap = settings.hf_limit_db

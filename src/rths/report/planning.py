@@ -9,6 +9,7 @@ import numpy as np
 
 from rths.analysis.planning import PlanResult
 from rths.io.jsonfile import write_json
+from rths.progress import ProgressCallback, step
 from rths.report.plotting import new_figure, save_figure
 
 if TYPE_CHECKING:
@@ -122,13 +123,18 @@ def write_planning_figures(plan: PlanResult, out: Path, title: str = "") -> dict
 
 
 def planning_report(
-    config_path: str | Path, out: str | Path, *, system: NotionalSystem | None = None
+    config_path: str | Path,
+    out: str | Path,
+    *,
+    system: NotionalSystem | None = None,
+    progress: ProgressCallback | None = None,
 ) -> dict:
     """Plan the test of a config file: figures and ``summary.json`` in ``out``.
 
     ``system`` is the config's notional system when the caller has built it already (an FE
-    support is reduced once, not twice). Returns the summary dictionary (also written to
-    ``out/summary.json``).
+    support is reduced once, not twice); ``progress`` sees the steps ``"planning"`` and
+    ``"figures"`` (:func:`rths.progress.step`). Returns the summary dictionary (also written
+    to ``out/summary.json``).
     """
     from rths.analysis.planning import plan_test
     from rths.io.config import load_config
@@ -138,10 +144,12 @@ def planning_report(
     cfg = load_config(config_path)
     system = notional_from_config(cfg) if system is None else system
     a = cfg.analysis
-    plan = plan_test(system, a.f_max_hz, a.n_freq, tuple(a.delays_ms), a.tolerance_db)
+    with step(progress, "planning"):
+        plan = plan_test(system, a.f_max_hz, a.n_freq, tuple(a.delays_ms), a.tolerance_db)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    figs = write_planning_figures(plan, out, title=cfg.name)
+    with step(progress, "figures"):
+        figs = write_planning_figures(plan, out, title=cfg.name)
     summary = {
         "config": str(config_path),
         "name": cfg.name,

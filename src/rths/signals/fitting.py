@@ -65,6 +65,7 @@ import scipy.optimize
 
 from rths.errors import DataError, FitError
 from rths.models.lti import Port, TransferFunction
+from rths.progress import ProgressCallback, counted, step
 
 __all__ = [
     "MAX_ORDER",
@@ -643,6 +644,7 @@ def fit_transfer_function(
     bands: Sequence[tuple[float, float]] | None = None,
     input: Port | None = None,
     output: Port | None = None,
+    progress: ProgressCallback | None = None,
 ) -> RationalFit:
     """Fit a stable real rational model ``B(s)/A(s)·e^{−sτ}`` to a complex FRF.
 
@@ -678,6 +680,9 @@ def fit_transfer_function(
         Bands (Hz) for :attr:`RationalFit.band_errors`; default octaves.
     input, output : Port, optional
         Ports of the returned model.
+    progress : rths.progress.ProgressCallback, optional
+        ``progress("delay search", grid points done, 65)`` when ``fit_delay``, then
+        ``progress("rational fit", 0|1, 1)`` around the final fit.
 
     Returns
     -------
@@ -746,7 +751,7 @@ def fit_transfer_function(
             raise DataError(f"max_delay must be positive, got {max_delay}")
         grid = np.linspace(0.0, tmax, 65)
         costs = np.full(grid.size, np.inf)
-        for n, tau in enumerate(grid):
+        for n, tau in enumerate(counted(progress, "delay search", grid)):
             D = np.exp(-z * tau * w0)
             try:
                 p, _, _ = _sk(z, hw * np.conj(D), ww, nb, na, min(max_iter, 15), tol)
@@ -761,12 +766,14 @@ def fit_transfer_function(
         padded = np.concatenate([[np.inf], costs, [np.inf]])
         minima = [n for n in range(grid.size) if padded[n + 1] <= min(padded[n], padded[n + 2])]
         starts = sorted(minima, key=lambda n: costs[n])[:3]
-        best = min(
-            (solve(grid[n] * w0, tmax * w0) for n in starts if np.isfinite(costs[n])),
-            key=lambda r: r[0],
-        )
+        with step(progress, "rational fit"):
+            best = min(
+                (solve(grid[n] * w0, tmax * w0) for n in starts if np.isfinite(costs[n])),
+                key=lambda r: r[0],
+            )
     else:
-        best = solve(0.0, 0.0)
+        with step(progress, "rational fit"):
+            best = solve(0.0, 0.0)
     _, poles, zeros, k, tau_s, iterations, converged, reflected, refined = best
 
     ports = {

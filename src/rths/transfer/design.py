@@ -74,6 +74,7 @@ import numpy as np
 from rths.analysis.tracking import phase_delay
 from rths.errors import DataError, FitError, RthsError, StabilityError
 from rths.models.lti import TransferFunction
+from rths.progress import ProgressCallback, counted
 from rths.transfer.above_band import AboveBandPolicy, NoiseFloors, above_band_ratio, driven
 from rths.transfer.compensation import Compensator, design_compensator, discretize, lpic
 from rths.transfer.iteration import PlantFit, fit_plant
@@ -542,6 +543,8 @@ def design_from_plants(
     options: DesignOptions,
     info: dict | None = None,
     coherence: np.ndarray | None = None,
+    progress: ProgressCallback | None = None,
+    stage: str = "compensator design",
 ) -> Design:
     """Choose, per actuator, the fit and compensator the test's spectrum asks for (module notes).
 
@@ -561,6 +564,10 @@ def design_from_plants(
     coherence : (n_freq, n_act), optional
         Coherence of the plant estimates; with it the predictions hold the plant beyond
         the last trusted line above the band (:func:`held_beyond_coherence`).
+    progress : rths.progress.ProgressCallback, optional
+        ``progress(stage, actuators done, actuators)``.
+    stage : str
+        The stage name progress reports.
 
     Raises
     ------
@@ -599,7 +606,7 @@ def design_from_plants(
     totals = spectrum.desired.sum(axis=0)
     ref_power = float(totals[judged].max()) if judged.any() else None
     choices = {}
-    for i, name in enumerate(names):
+    for i, name in enumerate(counted(progress, stage, names)):
         cands = _candidates(
             f, A[:, i], W[:, i], fs, spectrum.desired[:, i], spectrum.noise, options,
             bool(judged[i]), spectrum.floor, ref_power, name,
