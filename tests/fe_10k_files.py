@@ -7,16 +7,15 @@ from __future__ import annotations
 import tomllib
 from pathlib import Path
 
-import numpy as np
-import scipy.sparse as sp
 import tomli_w
 
+from rths.models.fe.matrices import write_fe_files
 from rths.models.fe.plate import solid_plate
+from rths.units import INCH
 
 __all__ = ["CUTOFF_HZ", "N_MODES", "fine_config"]
 
 ROOT = Path(__file__).resolve().parents[1]
-INCH = 0.0254
 #: modes kept: 5 000 of the 5 625, the cut-off between modes 5 000 and 5 001 of the free
 #: plate (Sturm counts: 5 000 below 260 400 and 260 531 Hz, 5 001 below 260 531.24 Hz)
 N_MODES = 5000
@@ -26,16 +25,8 @@ CUTOFF_HZ = 260_500.0
 def fine_config(folder: Path, **run) -> Path:
     """Write the fine plate's files and a config of it in ``folder``; ``run`` overrides
     keys of ``[run]``."""
-    folder.mkdir(parents=True, exist_ok=True)
     mesh = solid_plate(size=(36 * INCH, 33 * INCH, 1 * INCH), divisions=(24, 24, 2), z0=4 * INCH)
-    m = mesh.model
-    sp.save_npz(folder / "mass.npz", sp.csr_array(m.M))
-    sp.save_npz(folder / "stiffness.npz", sp.csr_array(m.K))
-    np.savetxt(folder / "dofs.csv", m.dofs, fmt="%d", delimiter=",", header="node,component")
-    np.savetxt(
-        folder / "nodes.csv", np.column_stack([m.node_ids, m.node_xyz]),
-        fmt=["%d", "%.9g", "%.9g", "%.9g"], delimiter=",", header="id,x,y,z",
-    )  # fmt: skip
+    write_fe_files(mesh.model, folder)
     data = tomllib.loads((ROOT / "examples" / "fe_plate.toml").read_text(encoding="utf-8"))
     s = data["support"]
     for key in ("mass", "stiffness", "dofs", "nodes"):

@@ -7,30 +7,22 @@ from __future__ import annotations
 import tomllib
 from pathlib import Path
 
-import numpy as np
-import scipy.sparse as sp
 import tomli_w
 
+from rths.models.fe.matrices import write_fe_files
 from rths.models.fe.plate import solid_plate
+from rths.units import INCH
 
 __all__ = ["INCH", "small_config", "write_plate"]
 
 ROOT = Path(__file__).resolve().parents[1]
-INCH = 0.0254
 
 
 def write_plate(folder: Path) -> dict:
     """The coarse plate's files in ``folder``; returns the matrices and tables."""
-    folder.mkdir(parents=True, exist_ok=True)
     mesh = solid_plate(size=(36 * INCH, 33 * INCH, 1 * INCH), divisions=(12, 6, 1), z0=4 * INCH)
     m = mesh.model
-    sp.save_npz(folder / "mass.npz", sp.csr_array(m.M))
-    sp.save_npz(folder / "stiffness.npz", sp.csr_array(m.K))
-    np.savetxt(folder / "dofs.csv", m.dofs, fmt="%d", delimiter=",", header="node,component")
-    np.savetxt(
-        folder / "nodes.csv", np.column_stack([m.node_ids, m.node_xyz]),
-        fmt=["%d", "%.9g", "%.9g", "%.9g"], delimiter=",", header="id,x,y,z",
-    )  # fmt: skip
+    write_fe_files(m, folder)
     top = [mesh.node_at(x * INCH, y * INCH, "top") for x in (9, -9) for y in (5.5, -5.5)]
     bottom = [mesh.node_at(x * INCH, y * INCH, "bottom") for x in (15, -15) for y in (11, -11)]
     return {"model": m, "top": top, "bottom": bottom}

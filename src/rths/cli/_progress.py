@@ -4,8 +4,9 @@ drawn with rich on stderr.
 One line per stage (a spinner while it runs, description, bar, percentage, time left; an
 indivisible step, :func:`rths.progress.step`, is a line whose spinner turns into a tick),
 transient (cleared when the command ends), disabled by ``--json`` (stdout is then the result
-alone) and when stderr is not a terminal (a log file or a pipe gets no bar), and stopping it never fails: a terminal that went away (hang-up) leaves nothing to
-clear, and the command's own outcome is what is reported.
+alone) and when stderr is not a terminal (a log file or a pipe gets no bar). Stopping it
+never fails: a terminal that went away (hang-up) leaves nothing to clear, and the command's
+own outcome is what is reported.
 """
 
 from __future__ import annotations

@@ -73,6 +73,7 @@ _EXPORTS = {
     "support_state_space": ".substructures",
     "SystemStack": ".substructures",
     "to_si": ".fe.matrices",
+    "write_fe_files": ".fe.matrices",
     "TransferFunction": ".lti",
 }
 

@@ -54,6 +54,7 @@ __all__ = [
     "read_matrix",
     "read_table",
     "to_si",
+    "write_fe_files",
 ]
 
 BULK_SUFFIXES = (".bdf", ".dat", ".nas", ".blk", ".bulk")
@@ -416,3 +417,30 @@ def to_si(model: FEModel, units: FEUnits) -> FEModel:
         conv(model.M), conv(model.K), conv(model.C), model.dofs, model.node_ids,
         model.node_xyz * L, model.source,
     )  # fmt: skip
+
+
+def write_fe_files(model: FEModel, folder: str | Path) -> dict[str, Path]:
+    """Write ``model`` as the files a ``[support] model = "fe"`` config names: ``mass.npz``
+    and ``stiffness.npz`` (``scipy.sparse.save_npz``), ``dofs.csv`` (node, component) and
+    ``nodes.csv`` (id, x, y, z), in the model's units, each written atomically.
+
+    Returns ``{"mass", "stiffness", "dofs", "nodes": path}``; :func:`read_matrix` and
+    :func:`read_table` read them back. The damping matrix, if any, is not written.
+    """
+    from rths.io.atomic import write_with
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+
+    def table(path, rows, fmt, header):
+        np.savetxt(path, rows, fmt=fmt, delimiter=",", header=header)
+
+    nodes = np.column_stack([model.node_ids, model.node_xyz])
+    return {
+        "mass": write_with(sp.save_npz, folder / "mass.npz", sp.csr_array(model.M)),
+        "stiffness": write_with(sp.save_npz, folder / "stiffness.npz", sp.csr_array(model.K)),
+        "dofs": write_with(table, folder / "dofs.csv", model.dofs, "%d", "node,component"),
+        "nodes": write_with(
+            table, folder / "nodes.csv", nodes, ["%d", "%.9g", "%.9g", "%.9g"], "id,x,y,z"
+        ),
+    }
