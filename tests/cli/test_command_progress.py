@@ -178,3 +178,12 @@ def test_stability_shows_verdict_evidence_and_figure(example_paths, tmp_path, sh
     assert set(calls) == {"stability verdict", "stability evidence", "stability figure"}
     for c in calls.values():
         _finished(c)
+
+
+def test_a_study_counts_its_rows(example_paths, tmp_path, shown):
+    _invoke(["study", example_paths["6dof"], "--out", tmp_path / "study",
+             "--vary", "equipment.mass=30 kg,40 kg,50 kg"])  # fmt: skip
+    calls = shown()
+    assert set(calls) == {"study rows"}  # no row failed: no failed-rows line
+    assert calls["study rows"][-1] == (3, 3)
+    _finished(calls["study rows"])

@@ -16,44 +16,6 @@ __all__ = ["register", "run_study"]
 PLAN_CHUNK = 250
 
 
-class _Progress:
-    """A rich progress bar on stderr: rows done, failed, running."""
-
-    def __init__(self, total: int, enabled: bool):
-        from rich.console import Console
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-        )
-
-        self._bar = Progress(
-            TextColumn("study"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TextColumn("{task.fields[failed]} failed, {task.fields[running]} running"),
-            TimeElapsedColumn(),
-            console=Console(stderr=True),
-            transient=True,
-            disable=not enabled,
-        )
-        self._task = self._bar.add_task("study", total=total, failed=0, running=0)
-
-    def __enter__(self):
-        self._bar.start()
-        return self
-
-    def __exit__(self, *exc):
-        self._bar.stop()
-
-    def __call__(self, counts) -> None:
-        self._bar.update(
-            self._task, completed=counts.done, failed=counts.failed, running=counts.running
-        )
-
-
 def _file_digest(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
 
@@ -115,6 +77,7 @@ def run_study(
     say=print,
 ) -> dict:
     """Run (or resume) a study into ``out``; returns its summary (also ``summary.json``)."""
+    from rths.cli._progress import ProgressDisplay
     from rths.errors import ConfigError
     from rths.io.config import load_config
     from rths.report.study import rths_rows, write_study_report
@@ -124,6 +87,7 @@ def run_study(
         StudyStore,
         StudyTask,
         plan_rows,
+        report_counts,
         run_in_process,
         run_on_dask,
     )
@@ -195,8 +159,8 @@ def run_study(
         store.append(rows, meta)
 
     try:
-        with _Progress(len(variants), progress) as bar:
-            bar(counts)
+        with ProgressDisplay(enabled=progress) as bar:
+            report_counts(bar, counts)
             if what == "plan" and scheduler is None and workers is None:
                 run_in_process(fn, shared, tasks, on_rows, counts, bar)
             else:

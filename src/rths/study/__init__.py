@@ -8,7 +8,13 @@
 """
 
 from rths.study.aggregate import resonance_statistics
-from rths.study.execution import Counts, StudyTask, run_in_process, run_on_dask
+from rths.study.execution import (
+    Counts,
+    StudyTask,
+    report_counts,
+    run_in_process,
+    run_on_dask,
+)
 from rths.study.results import StudyStore, flatten_row
 from rths.study.spec import StudySpec, Variant, build_variant_config
 from rths.study.tasks import plan_rows
@@ -22,6 +28,7 @@ __all__ = [
     "build_variant_config",
     "flatten_row",
     "plan_rows",
+    "report_counts",
     "resonance_statistics",
     "run_in_process",
     "run_on_dask",

@@ -32,12 +32,14 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 from rths.errors import BackendError, ConfigError
+from rths.progress import ProgressCallback
 
 __all__ = [
     "Counts",
     "StudyTask",
     "check_scheduler_address",
     "children_allowed",
+    "report_counts",
     "run_in_process",
     "run_on_dask",
 ]
@@ -68,6 +70,17 @@ Rows = list[dict]
 OnRows = Callable[[StudyTask, Rows, dict], None]
 
 
+def report_counts(progress: ProgressCallback | None, counts: Counts) -> None:
+    """``counts`` through the one progress protocol (:mod:`rths.progress`):
+    ``("study rows", done, total)`` and, once a row has failed, ``("failed rows", failed,
+    total)``; both only grow. Nothing when ``progress`` is ``None``."""
+    if progress is None:
+        return
+    progress("study rows", counts.done, counts.total)
+    if counts.failed:
+        progress("failed rows", counts.failed, counts.total)
+
+
 def _lost(task: StudyTask, reason: str) -> Rows:
     return [
         {"index": i, "key": k, "status": "lost", "reason": reason}
@@ -86,13 +99,11 @@ def run_in_process(
     tasks: Sequence[StudyTask],
     on_rows: OnRows,
     counts: Counts,
-    progress: Callable[[Counts], None] | None = None,
+    progress: ProgressCallback | None = None,
 ) -> None:
     """Run the tasks one after the other in this process."""
     for task in tasks:
         counts.running = 1
-        if progress:
-            progress(counts)
         t0 = time.perf_counter()
         try:
             rows = fn(shared, task.payload)
@@ -101,8 +112,7 @@ def run_in_process(
         counts.running = 0
         _count(counts, rows)
         on_rows(task, rows, {"wall_s": time.perf_counter() - t0, "worker": "local"})
-        if progress:
-            progress(counts)
+        report_counts(progress, counts)
 
 
 _ADDRESS = re.compile(r"^(?P<scheme>tcp|tls)://(?P<host>\[[^\]]+\]|[^:/\[\]]+):(?P<port>\d+)/?$")
@@ -209,7 +219,7 @@ def run_on_dask(
     tasks: Sequence[StudyTask],
     on_rows: OnRows,
     counts: Counts,
-    progress: Callable[[Counts], None] | None = None,
+    progress: ProgressCallback | None = None,
     *,
     scheduler: str | None = None,
     workers: int | None = None,
@@ -266,8 +276,7 @@ def run_on_dask(
                 processing = client.processing()
                 mine = {f.key for f in pending}
                 counts.running = sum(k in mine for keys in processing.values() for k in keys)
-                if progress:
-                    progress(counts)
+                report_counts(progress, counts)
                 if n_workers:
                     no_worker_since = None
                 elif no_worker_since is None:
