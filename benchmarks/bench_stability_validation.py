@@ -14,6 +14,10 @@ in ``benchmarks/stability_validation.py``. Results are also written as JSON
 whole gate call with OpenBLAS limited to one thread around them (as the product does) against
 its default thread count, and prints the ratios.
 
+``--along-amplitude`` instead prints, for the loops whose growth depends on their amplitude
+(:data:`stability_validation.AMPLITUDE_DEPENDENT`), the measured and predicted growth in
+consecutive windows of a quiet start as it grows from rest to the valve's flow limit.
+
 ``--make-compensators`` first identifies the compensators the variants use (``rths
 compensate`` with each example's ``[compensation]`` settings, payload on and off) and
 stores them in ``tests/rtloop/data`` (about a minute each).
@@ -130,9 +134,20 @@ def main(argv=None) -> int:
         action="store_true",
         help="only time the gate's eigenvalue solves on one BLAS thread vs default",
     )
+    ap.add_argument(
+        "--along-amplitude",
+        action="store_true",
+        help="only the amplitude-dependent loops' growth along their quiet start's amplitude",
+    )
     args = ap.parse_args(argv)
     if args.eig_threads:
         eig_threads()
+        return 0
+    if args.along_amplitude:
+        work = args.work or Path(tempfile.mkdtemp(prefix="stability_validation_"))
+        chosen = [v for v in sv.AMPLITUDE_DEPENDENT if not args.only or args.only in v.name]
+        for v in chosen:
+            print("\n".join(sv.growth_along_amplitude(v, work)), end="\n\n", flush=True)
         return 0
     if args.make_compensators:
         make_compensators()

@@ -37,13 +37,15 @@ delay in the command path):
 **The comparison rule.** The valve and the friction are nonlinear, so the growth rate of an
 oscillation depends on its amplitude (the compensated 6-DOF loops with 8 ms added delay grow
 +2.9 … +6.0/s at rest and +0.3 … +1.9/s at the test's amplitude): such a loop has no single
-growth rate. The measured growth is therefore compared with the gate's loop linearised at
-the RMS velocities measured in the window (:func:`predicted_at`; the same mode: nearest
-frequency), for growing and decaying windows alike, and a marginal loop's measured growth
-with that operating point's band. The window is kept near the test's level (the deciding
-operating point; a loop that aborts before reaching it is measured just before the abort,
-column ``v/v_test``), so this is the verdict's own prediction evaluated where it was
-measured.
+growth rate (:func:`growth_along_amplitude`: as the quiet start of the one with K = 0 grows
+from 0.1 to 1 times the test's level, its measured growth falls from +1.05 to +0.35/s, the
+gate's at each window's amplitude from +1.18 to +0.35/s). The measured growth is therefore
+compared with the gate's loop linearised at the RMS velocities measured in the window
+(:func:`predicted_at`; the same mode: nearest frequency), for growing and decaying windows
+alike, and a marginal loop's measured growth with that operating point's band. The window
+is kept near the test's level (the deciding operating point; a loop that aborts before
+reaching it is measured just before the abort, column ``v/v_test``), so this is the
+verdict's own prediction evaluated where it was measured.
 
 The harness (not the product) switches the exciter off: :class:`FreeResponseSession`.
 Targets (issue 13 item 3): every loop predicted stable runs steady; every loop predicted
@@ -141,6 +143,10 @@ SUBSET: list[Variant] = [
     Variant("uniaxial", "none", 0.0),
     Variant("uniaxial", "none", 1.0),
 ]
+
+
+#: loops whose growth depends strongly on their amplitude (at rest vs at the test's level)
+AMPLITUDE_DEPENDENT: list[Variant] = [Variant("6dof", "payload on", K, 8.0) for K in (0, 0.3, 1)]
 
 
 def compensator_path(case: str, payload: bool) -> Path:
@@ -518,6 +524,64 @@ def run_variant(v: Variant, work: Path) -> Result:
         tuple(s["growth_band_per_s"]), rest.get("growth_per_s"), rest.get("critical_hz"),
         gate.passed, finished, abort_s, slope, m, deciding["modes"], gate.amplitude,
     )  # fmt: skip
+
+
+def growth_along_amplitude(v: Variant, work: Path, *, levels: int = 12) -> list[str]:
+    """An amplitude-dependent loop's growth as its quiet start grows (the comparison rule's
+    evidence): consecutive windows of :data:`MIN_PERIODS` periods (at least 0.8 s) from 0.05
+    times the test's RMS velocity to the valve's flow limit, each with its measured growth
+    (matrix pencil) and the gate's loop linearised at the window's RMS velocities (same
+    mode). Returns the table's lines."""
+    work.mkdir(parents=True, exist_ok=True)
+    cfg = variant_config(v, ramp_up_s=0.1)
+    probe = RTHSSession(cfg)
+    comp = variant_compensator(v, probe.setup.actuators, probe.setup.fs)
+    session = FreeResponseSession(cfg, compensator=comp)
+    gate = session.gate()
+    test = gate.amplitude
+    session.exciter_off_s = 0.0
+    path = work / (v.name.replace(" ", "_").replace("=", "").replace("+", "d") + "_sweep.h5")
+    res = session.run(path, duration_s=FREE_S, force=True, overwrite=True, signals=False)
+    rec = read_run(path)
+    fs, acts = rec.fs, session.setup.actuators
+    end = round(res.outcome.abort_time_s * fs) if res.outcome.aborted else res.outcome.n_samples
+    X, V = _desired(rec, acts)[:end], _velocities(rec, acts, fs)[:end]
+    t, rv = _rms_windows(V, fs)
+    tv = np.array([test[a] for a in acts])
+    moving = tv > 0.01 * tv.max()
+    ratio = np.max(rv[:, moving] / tv[None, moving], axis=1)
+    limit = flow_limit_velocity(session)
+    top = FLOW_LIMIT_FRACTION * np.array([limit[a] for a in acts]) if limit else np.inf
+    free = t >= res.n_up / fs + 0.5
+    first = np.flatnonzero(free & (ratio >= 0.05))
+    over = np.flatnonzero(free & np.any(rv >= top, axis=1))
+    t_end = (t[over[0]] - 0.25) if over.size else end / fs - 0.5
+    length = max(0.8, MIN_PERIODS / max(gate.critical_hz, 0.1))  # the pencil takes ≥ 0.75 s
+    lines = [
+        f"{v.name}: growth along the amplitude of its quiet start (test level "
+        f"{max(tv):.3f} m/s RMS; at rest the gate predicts {gate.verdict.at_rest.growth_per_s:+.3f}"
+        f"/s, at the test level {gate.growth_per_s:+.3f}/s)",
+        f"{'window (s)':>14} {'v/v_test':>8} {'meas g @Hz':>15} {'pred g':>7} {'err':>5}",
+    ]
+    t0 = t[first[0]] - 0.25 if first.size else t_end
+    while t0 + length <= t_end + 1e-9 and len(lines) < levels + 2:
+        t1 = t0 + length
+        sl = slice(round(t0 * fs), round(t1 * fs))
+        vel = {a: float(x) for a, x in zip(acts, V[sl].std(axis=0), strict=True)}
+        level = max(vel[a] / test[a] for a, m in zip(acts, moving, strict=True) if m)
+        mode = _window_modes(X, fs, t0, t1, growing=True)
+        if mode is None:
+            lines.append(f"{t0:6.2f}–{t1:6.2f} {level:8.2f} {'no mode':>15}")
+        else:
+            modes = predicted_at(session, vel)["modes"]
+            g = min(modes, key=lambda p: abs(p["freq_hz"] - mode.freq_hz))["growth_per_s"]
+            err = abs(mode.growth_per_s - g) / abs(g) if g else float("nan")
+            lines.append(
+                f"{t0:6.2f}–{t1:6.2f} {level:8.2f} {mode.growth_per_s:+8.3f} @{mode.freq_hz:5.2f} "
+                f"{g:+7.3f} {100 * err:4.0f}%"
+            )
+        t0 = t1
+    return lines
 
 
 def table_lines(results: list[Result]) -> list[str]:
