@@ -24,13 +24,20 @@ policy (``[compensation] max_above_band_ratio``) for the actuators the test move
 measurement the policy predicted when the compensator was designed (the source's
 figure 8.11).
 
-In-run evidence (:func:`in_loop_transfer`): the tracking the table actually had during the
-run, per actuator from the record with the stage drive as instrument (unbiased by the
-feedback's correlation of ``x_d`` with the LVDT noise), and the TPHS prediction of the
-run's resonance errors with it (``pred_with_measured_ahat_err_db``): when it matches the
-run's error, the error came from the tracking; when it does not, from elsewhere (the loop,
-the models). Fixed and adaptive runs alike; an adaptive run adds its coefficients
-(:func:`adaptive_summary`).
+In-run evidence (:func:`in_loop_transfer`, :func:`tracking_prediction`): the tracking the
+table actually had during the run, per actuator from the record with the stage drive as
+instrument (unbiased by the feedback's correlation of ``x_d`` with the LVDT noise), and the
+TPHS prediction of the run's resonance errors with it (``pred_with_measured_ahat_err_db``):
+when it matches the run's error, the error came from the tracking; when it does not, from
+elsewhere (the loop, the models). The prediction is read like the run: the TPHS loop with
+the measured ``Â`` is driven by the recorded stage drive
+(:func:`rths.analysis.drive_response.drive_response`) and its ground force goes into the
+same H1 estimate as the run and the reference, on the same window. (Read from the FRF at
+the Welch lines instead, it is not comparable with an estimate: a mode narrower than the
+lines is smeared by the Hann window and scattered by the estimator, +3.5 … +9.5 dB at the
+1.6 Hz mode of the example where the run is right.) With ``Â = I`` the same path is the
+full-system reference to 0.01 dB. Fixed and adaptive runs alike; an adaptive run adds its
+coefficients (:func:`adaptive_summary`).
 """
 
 from __future__ import annotations
@@ -45,7 +52,7 @@ from rths.analysis.modes import plane_modes
 from rths.analysis.planning import blwn_psd, lateral_sum
 from rths.analysis.run_window import MIN_WINDOW_SAMPLES, comparison_nperseg, search_half_width
 from rths.analysis.substructuring import darby, tphs
-from rths.errors import DataError
+from rths.errors import DataError, ModelError
 from rths.io.records import RunRecord, read_run
 from rths.models.substructures import coupled_ground_force, substructure_frfs
 from rths.signals.frf import estimate_frf
@@ -65,6 +72,7 @@ __all__ = [
     "compare_run",
     "in_loop_transfer",
     "peak_near",
+    "tracking_prediction",
 ]
 
 
@@ -103,12 +111,14 @@ class RunComparison:
         (equal to ``psd_tphs`` for the 6-DOF table, lateral only for the uniaxial one)
     resonances : list of dict ``{"shape", "f_model_hz", "f_ref_hz", "f_rths_hz",
         "f_err_pct", "err_db", "darby_err_db", "tphs_err_db", "f_coupling_pred_hz",
-        "err_vs_coupling_pred_db", "pred_with_measured_ahat_err_db"}``; the
+        "err_vs_coupling_pred_db", "pred_with_measured_ahat_err_db", …}``; the
         ``coupling_pred`` entries compare the run with what its own
         coupling predicts, which isolates the transfer system's error from the error of
-        coupling fewer directions; ``pred_with_measured_ahat_err_db`` is the TPHS
-        prediction with the transfer system measured in the run (from ``xd``/``lvdt``), so
-        when it matches ``err_db`` the run's error is the tracking's
+        coupling fewer directions; ``pred_with_measured_ahat_err_db`` (with
+        ``f_pred_with_measured_ahat_hz``, ``f_err_pred_with_measured_ahat_pct``) is the
+        TPHS prediction with the transfer system measured in the run
+        (:func:`tracking_prediction`, read with the run's estimator), so when it matches
+        ``err_db`` the run's error is the tracking's
     rms_err_db : RMS over the band of ``10 log10(psd_rths / psd_reference)``
     band_hz : the band of ``rms_err_db``
     window_s : (start, end) of the analysed window
@@ -269,6 +279,53 @@ def in_loop_transfer(record: RunRecord, setup: LoopSetup, sl: slice, nperseg: in
     return freq, Mp @ A_act @ M
 
 
+#: Lines whose stage-drive PSD is below this share of its in-band median carry no tracking
+#: estimate (the measured Â is held from the nearest excited line there).
+MIN_DRIVE_SHARE = 1e-3
+
+
+def tracking_prediction(
+    session: RTHSSession,
+    record: RunRecord,
+    sl: slice,
+    nperseg: int,
+    *,
+    coordinates: str | None = None,
+) -> np.ndarray:
+    """The total lateral ground force the TPHS loop predicts with the run's own tracking,
+    as a record sample for sample with the run's (N).
+
+    ``Â_pose`` of :func:`in_loop_transfer` on the window ``sl`` (interpolated between the
+    lines the stage drive excites, PSD ≥ :data:`MIN_DRIVE_SHARE` of its in-band median, and
+    held beyond them) closes ``F_r = (I + P Â N)⁻¹ P_i F_i`` of the test's coordinates
+    (``coordinates``: ``"6dof"`` or ``"lateral"``, default the system's coupling), and the
+    recorded stage drive, from the record's first sample, is filtered through the ground
+    force per unit stage displacement (:func:`rths.analysis.drive_response.drive_response`,
+    evaluated up to twice the band the table tracks). Read with the run's estimator on the
+    run's window, its resonances are what the tracking alone makes of the test (module
+    notes); with ``Â = I`` the same path reproduces the full-system reference.
+    """
+    from rths.analysis.drive_response import drive_response, interpolate_stack
+
+    system = session.system
+    fs = record.fs
+    coords = coordinates or ("lateral" if system.coupling == "lateral" else "6dof")
+    fa, A_pose = in_loop_transfer(record, session.setup, sl, nperseg)
+    stage = record.channel("stage")
+    _, p_drive = auto_psd(stage[sl], fs, nperseg=nperseg)
+    lo, hi = tracking_band(system)
+    inside = (fa >= lo) & (fa <= hi)
+    valid = (fa > 0) & (p_drive[:, 0] >= MIN_DRIVE_SHARE * np.median(p_drive[inside, 0]))
+    S_g = lateral_sum(system, system.support_isolators.n)
+
+    def ground_force(freq: np.ndarray) -> np.ndarray:
+        fr = substructure_frfs(system, freq, coords)
+        A = interpolate_stack(fa, A_pose, freq, valid)
+        return (S_g @ tphs(fr.P, fr.N, fr.Pi, fr.O, A_hat=A).output)[:, 0, 0]
+
+    return drive_response(stage, fs, ground_force, f_max=min(2 * hi, fs / 2))
+
+
 def adaptive_summary(record: RunRecord, setup: LoopSetup) -> dict:
     """An adaptive run's coefficients (start, final, how far they moved, of the trust
     region) per actuator and its adaptation events (:mod:`rths.rtloop.adaptive`)."""
@@ -355,14 +412,23 @@ def compare_run(
     ft = substructure_frfs(system, f, coords)
     p_test = np.abs((S_g @ tphs(ft.P, ft.N, ft.Pi, ft.O).output)[:, 0, 0]) ** 2 * p_drive
     lo, hi = system.band_hz
+    # what the models predict with the transfer system the run actually had (the in-run
+    # evidence): the TPHS loop with the measured Â driven by the recorded stage drive, so
+    # that it goes through the same estimator as the run and its reference below
+    try:
+        g_pred = tracking_prediction(session, record, sl, nperseg, coordinates=coords)
+    except (DataError, ModelError):  # no stage drive, nothing moved, a singular loop
+        g_pred = None
     # resonances from the transmissibility (ground force per stage displacement, H1): the
     # drive is the same for both, so peak ratios equal PSD ratios, without the Welch noise
     # that makes the peak of a broad resonance wander on a raw PSD
-    est = estimate_frf(stage[sl], np.column_stack([g_rths, g_ref]), fs, nperseg=nperseg)
+    outs = [g_rths, g_ref] + ([] if g_pred is None else [g_pred[sl]])
+    est = estimate_frf(stage[sl], np.column_stack(outs), fs, nperseg=nperseg)
     ex = system.exciter
     smooth_drive = blwn_psd(f, ex.rms, ex.cutoff_hz, ex.order)
     t_rths = np.abs(est.H[:, 0, 0]) ** 2 * smooth_drive
     t_ref = np.abs(est.H[:, 1, 0]) ** 2 * smooth_drive
+    t_pred = None if g_pred is None else np.abs(est.H[:, 2, 0]) ** 2 * smooth_drive
     resonances = []
     t_test = p_test / p_drive * smooth_drive
     for m in plane_modes(system, hi):
@@ -387,6 +453,13 @@ def compare_run(
                 "err_vs_coupling_pred_db": float(_db(v_rt) - _db(v_tc)),
             }
         )
+        if t_pred is not None:
+            f_pr, v_pr = peak_near(f, t_pred, f_tc, rel=0.05)
+            resonances[-1] |= {
+                "f_pred_with_measured_ahat_hz": f_pr,
+                "f_err_pred_with_measured_ahat_pct": 100 * (f_pr - f_ref) / f_ref,
+                "pred_with_measured_ahat_err_db": float(_db(v_pr) - _db(v_ref)),
+            }
     band = (f >= lo) & (f <= hi)
     rms = float(np.sqrt(np.mean((_db(p_rths[band]) - _db(p_ref[band])) ** 2)))
     rms_own = float(np.sqrt(np.mean((_db(p_rths[band]) - _db(p_test[band])) ** 2)))
@@ -395,19 +468,6 @@ def compare_run(
         record, session.setup.actuators, sl, tracking_band(system)[1],
         cfg.compensation.max_above_band_ratio,
     )  # fmt: skip
-    # what the models predict with the transfer system the run actually had: if this
-    # matches the run, its errors come from the tracking, not from the loop or the models
-    try:
-        fa, A_pose = in_loop_transfer(record, session.setup, sl, nperseg)
-        fm = substructure_frfs(system, fa, coords)
-        pred = tphs(fm.P, fm.N, fm.Pi, fm.O, A_hat=A_pose).output
-        p_meas = np.abs((S_g @ pred)[:, 0, 0]) ** 2 * smooth_drive
-        for r in resonances:
-            _, v = peak_near(fa, p_meas, r["f_rths_hz"], rel=0.05)
-            _, v_ref = peak_near(f, t_ref, r["f_ref_hz"])
-            r["pred_with_measured_ahat_err_db"] = float(_db(v) - _db(v_ref))
-    except DataError:
-        pass
     return RunComparison(
         f, p_rths, p_ref, p_tphs, p_darby, p_cpl, p_test, resonances, rms, (lo, hi),
         (i0 / fs, i1 / fs), nperseg, tracking, above, above_policy, coords, rms_own,
