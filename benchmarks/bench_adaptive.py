@@ -149,7 +149,8 @@ def run_case(case: Case, compensator, *, adaptive: bool, duration_s: float, reco
     cmp = compare_run(session, result)
     out["resonances"] = [
         {k: r[k] for k in ("shape", "f_ref_hz", "f_rths_hz", "f_err_pct", "err_db")}
-        | {"pred_err_db": r.get("pred_with_measured_ahat_err_db")}
+        | {"pred_err_db": r.get("pred_with_measured_ahat_err_db"),
+           "pred_f_err_pct": r.get("f_err_pred_with_measured_ahat_pct")}
         for r in cmp.resonances
     ]
     out["rms_err_db"] = cmp.rms_err_db

@@ -435,8 +435,10 @@ def compare_run(
         f_ref, v_ref = peak_near(f, t_ref, m.freq_hz)
         # the run's peak is looked for where its own coupling puts the mode: a test that
         # couples part of the interface (lateral only) can move it well away from the
-        # full system's
-        f_tc, v_tc = peak_near(f, t_test, m.freq_hz, rel=0.2)
+        # full system's; a 6-DOF test's own coupling is the full system's, and a ±20 %
+        # search would take a taller neighbour for a weak mode (cg-low of
+        # benchmarks/bench_adaptive.py read its 7.1 Hz rocking at the 5.4 Hz lateral peak)
+        f_tc, v_tc = peak_near(f, t_test, m.freq_hz, rel=0.2 if coords == "lateral" else 0.05)
         f_rt, v_rt = peak_near(f, t_rths, f_tc, rel=0.05)
         k = int(np.argmin(np.abs(f - f_ref)))
         resonances.append(
