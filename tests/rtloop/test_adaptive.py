@@ -21,6 +21,7 @@ from rths.io.config import config_from_dict
 from rths.io.records import read_run
 from rths.models.lti import TransferFunction
 from rths.report.run_report import in_loop_transfer
+from rths.rtloop.adaptive import REVERT_S
 from rths.rtloop.session import RTHSSession
 from rths.transfer.compensation import Compensator
 from rths.transfer.prefilter import prefilter_tf
@@ -256,9 +257,15 @@ def test_a_wrong_initial_compensator_freezes_reverts_and_ends_safely(tmp_path):
     k_rev = round(t_rev * fs)
     th = _theta(rec, names)
     assert np.max(np.abs(th[k_rev - 1] - [1.0, 0.0, 0.0])) > 1e-3  # it had moved
-    np.testing.assert_array_equal(th[k_rev:], np.broadcast_to([1.0, 0.0, 0.0], th[k_rev:].shape))
     status = rec.channel("adapt_status")
     k_abort = round(res.outcome.abort_time_s * fs)
+    # back to the start by a first-order move (time constant REVERT_S), not a jump
+    dist = np.max(np.abs(th[k_rev:k_abort] - [1.0, 0.0, 0.0]), axis=(1, 2))  # from the revert
+    assert np.all(np.diff(dist) <= 0)
+    n = np.arange(dist.size)
+    bound = dist[0] * np.exp(-np.maximum(n - 1, 0) / (REVERT_S * fs)) * (1 + 1e-6) + 1e-15
+    assert np.all(dist <= bound)
+    assert k_abort - k_rev > 0.3 * fs and dist[round(0.3 * fs)] < 0.06 * dist[0]
     assert np.all(status[k_rev + 1 : k_abort] == 3)  # frozen after the revert
     mode = rec.channel("mode")
     assert mode[-1] == 3
@@ -272,7 +279,12 @@ def test_a_revert_goes_to_the_start_when_the_last_safe_set_is_the_failing_one():
     change nothing, so it goes to the start the gate judged, and says so."""
     from rths.io.config import AdaptationConfig
     from rths.rtloop.adaptive import adaptive_events, build_adaptive_law
-    from rths.rtloop.kernel import _new_adaptive_state, _revert, run_schedule
+    from rths.rtloop.kernel import (
+        _adaptive_update,
+        _new_adaptive_state,
+        _revert,
+        run_schedule,
+    )
 
     law = build_adaptive_law(AdaptationConfig(), fs=1024.0, band_hz=(0.5, 20.0),
                              predicted_rms=np.full(2, 1e-3), detector_limit=5e-3)  # fmt: skip
@@ -283,10 +295,18 @@ def test_a_revert_goes_to_the_start_when_the_last_safe_set_is_the_failing_one():
         ad = _new_adaptive_state(a)
         ad.safe[:] = edge
         ad.theta[:] = edge + offset * width  # the applied set, `offset` of the region away
+        before = ad.theta.copy()
         to_start = _revert(0, a, ad)
         assert to_start == (offset < 0.05)
-        np.testing.assert_array_equal(ad.theta, expected)
         np.testing.assert_array_equal(ad.est, expected)
+        np.testing.assert_array_equal(ad.theta, before)  # moved while frozen, not jumped
+        ad.ast[0], ad.ast[2] = 3, 10**9  # frozen after the revert, hold not over
+        z = np.zeros(2)
+        for k in range(1, 308):
+            _adaptive_update(a.n_start + k, 0, a, ad, z, z, z)
+        np.testing.assert_allclose(
+            ad.theta - expected, (before - expected) * (1 - a.revert_follow) ** 307, atol=1e-15
+        )
     ad.ast[3] = 1
     ad.events[0] = [2048, 5, 1, 1.2]
     (ev,) = adaptive_events(ad, 1024.0, ["X1", "X2"])

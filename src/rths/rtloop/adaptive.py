@@ -40,7 +40,10 @@ amplified some 10⁴ times and tripped the velocity limit) and estimates ``θ`` 
   a loop the adaptation brought slowly to the edge, every checkpoint confirming a small
   step, as plates-2-2 of ``benchmarks/bench_adaptive.py`` did at 121 s, where reverting
   to it changed nothing and the detector aborted 0.4 s later), to the start the gate
-  judged; after ``max_reverts`` it stays frozen. Each is an event in the run's record.
+  judged. The estimate restarts there at once; the applied coefficients move to it with a
+  time constant of :data:`REVERT_S` (a jump of ``θ`` is a step of the command, a kick to
+  the mode that is growing); after ``max_reverts`` it stays frozen. Each is an event in
+  the run's record.
 
 The coefficients and the status are recorded per sample (``theta_<act>_<j>``,
 ``adapt_status``, :func:`adaptive_channels`).
@@ -67,12 +70,17 @@ if TYPE_CHECKING:
     from collections.abc import Sequence
 
 __all__ = [
+    "REVERT_S",
     "AdaptiveLaw",
     "adaptive_channels",
     "adaptive_events",
     "build_adaptive_law",
     "coefficient_summary",
 ]
+
+
+#: time constant (s) of the applied coefficients' move to a reverted set
+REVERT_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -151,6 +159,7 @@ class AdaptiveLaw:
             n_check=max(1, round(s.check_s * fs)),
             n_hold=round(s.hold_s * fs),
             max_reverts=int(s.max_reverts),
+            revert_follow=float(1.0 - np.exp(-1.0 / (REVERT_S * fs))),
         )
 
 

@@ -67,7 +67,8 @@ pose in m and rad, ground forces in N, accelerations in m/s²)
     (m); ``ref`` (na,) the predicted RMS (m); ``growth`` RMS growth ratio between
     checkpoints that reverts; ``n_start`` first sample adapted; ``n_check`` checkpoint
     interval; ``n_hold`` samples frozen after a revert; ``max_reverts`` reverts after
-    which it stays frozen (all int64 but the factors).
+    which it stays frozen (all int64 but the factors); ``revert_follow`` the factor per
+    sample of the applied coefficients' first-order move to the reverted set.
 ``p.kin`` — :class:`Kinematics`
     ``Tw`` (r, nf) forces (N) → wrench at the interface reference; ``Gq`` (6, r) interface
     pose → platen-origin pose (m, rad); ``J`` (na, 6) platen pose → actuator
@@ -258,6 +259,7 @@ class Adaptive(NamedTuple):
     n_check: int
     n_hold: int
     max_reverts: int
+    revert_follow: float
 
 
 class AdaptiveState(NamedTuple):
@@ -384,7 +386,7 @@ def fixed_adaptive() -> Adaptive:
     e = np.zeros(0)
     return Adaptive(
         0, z, z, z, np.zeros(3), 0.0, 1.0, 0.0, 0.0, 0.0, np.zeros(5), e, 0.0, e, 0.0, e, e, 0.0,
-        0, 1, 0, 0,
+        0, 1, 0, 0, 0.0,
     )  # fmt: skip
 
 
@@ -535,8 +537,10 @@ def _adaptive_event(ast, events, k, kind, actuator, value):  # pragma: no cover 
 def _revert(k, a, ad):  # pragma: no cover - compiled
     """Back to the last safe set — or to the start (``a.theta0``, the set the gate judged)
     when the last safe set is, within :data:`SAME_SET` of the trust region, the set that
-    is failing (a loop brought slowly to the edge: the checkpoints confirmed each step);
-    the estimate restarts from it. Returns 1 for the start, 0 for the last safe set."""
+    is failing (a loop brought slowly to the edge: the checkpoints confirmed each step).
+    The estimate restarts from it at once; the applied coefficients move to it while frozen
+    (``a.revert_follow``: a jump of ``θ`` is a step of the command that kicks the very mode
+    that is growing). Returns 1 for the start, 0 for the last safe set."""
     theta, est, P, safe, cand = ad.theta, ad.est, ad.P, ad.safe, ad.cand
     same = True
     for i in range(theta.shape[0]):
@@ -547,7 +551,6 @@ def _revert(k, a, ad):  # pragma: no cover - compiled
         for j in range(3):
             if same:
                 safe[i, j] = a.theta0[i, j]
-            theta[i, j] = safe[i, j]
             est[i, j] = safe[i, j]
             cand[i, j] = safe[i, j]
             for m in range(3):
@@ -583,6 +586,10 @@ def _adaptive_update(k, mode, a, ad, xd, xm, kfb):  # pragma: no cover - compile
                 for i in range(n):
                     genv_chk[i] = genv[i]
             status = 1
+    if status == 3 or status == 4:  # frozen after a revert: θ moves to the reverted set
+        for i in range(n):
+            for j in range(3):
+                theta[i, j] += a.revert_follow * (est[i, j] - theta[i, j])
     any_adapting = False
     n_before = ast[6]
     for i in range(n):
