@@ -10,6 +10,19 @@ feedforward, and each run's resonances are compared with its own full-system ref
 (:func:`rths.report.run_report.compare_run`). The acceptance: adaptive within 1 dB and
 0.5 % at every resonance, the fixed run's numbers printed beside.
 
+The error budget (issue 17, item 3 of the acceptance's evidence): beside each run's error
+the in-run prediction of it (:func:`rths.report.run_report.tracking_prediction`: TPHS with
+the tracking the table had during that run, read with the run's estimator on the run's
+window). With perfect tracking the same path is the full-system reference to 0.01 dB
+(``tests/report/test_tracking_prediction.py``), so a run's error less its prediction is
+what the loop, the estimator and the models cost — everything but the tracking. An ideal
+table cannot be run instead: the virtual lab's linear table with actuators fast enough to
+be ideal (≥ 600 Hz, only the one-sample pipeline and the hold left) is unstable in this
+loop at the 1.14 Hz out-of-plane mode — the gate's sampled-loop model says +0.08/s at
+600 Hz, +0.14/s at 1 kHz (−0.014/s at 300 Hz), and the runs abort on the detector —, and at
+450 Hz its (60 s) run departs from its own prediction by 1.5–1.9 dB, which the hydraulic runs never
+do (within 0.25 dB).
+
 Run: ``python benchmarks/bench_adaptive.py [--cases all|generated|drift|NAME,...]
 [--duration 200] [--comp-duration 48] [--iterations 4] [--json FILE]`` (long: each case
 compensates, about 1–4 min, and runs twice).
@@ -149,8 +162,10 @@ def run_case(case: Case, compensator, *, adaptive: bool, duration_s: float, reco
     cmp = compare_run(session, result)
     out["resonances"] = [
         {k: r[k] for k in ("shape", "f_ref_hz", "f_rths_hz", "f_err_pct", "err_db")}
-        | {"pred_err_db": r.get("pred_with_measured_ahat_err_db"),
-           "pred_f_err_pct": r.get("f_err_pred_with_measured_ahat_pct")}
+        | {
+            "pred_err_db": r.get("pred_with_measured_ahat_err_db"),
+            "pred_f_err_pct": r.get("f_err_pred_with_measured_ahat_pct"),
+        }
         for r in cmp.resonances
     ]
     out["rms_err_db"] = cmp.rms_err_db
@@ -197,20 +212,47 @@ def compare_case(case: Case, *, duration_s: float, comp_duration_s: float, itera
     return row
 
 
+def _cell(r: dict | None) -> str:
+    """``err (pred) dB  err (pred) %`` of one resonance of one run, or blanks."""
+    if r is None:
+        return f"{'—':>27}"
+    p_db, p_pct = r.get("pred_err_db"), r.get("pred_f_err_pct")
+    p_db = "  —  " if p_db is None else f"{p_db:+.2f}"
+    p_pct = "  —  " if p_pct is None else f"{p_pct:+.2f}"
+    return f"{r['err_db']:+.2f} ({p_db}) {r['f_err_pct']:+.2f} ({p_pct})"
+
+
+def _aborted(reason: str | None) -> str:
+    return f" (aborted: {reason})" if reason else ""
+
+
 def print_row(row: dict) -> None:
+    """The case's verdict and its error budget: per resonance and run, the run's error
+    against its own full-system reference and, in brackets, the in-run prediction of it from
+    the tracking the table had (dB, then frequency %); where the two agree the error is the
+    tracking's."""
     if "compensation_error" in row:
         print(f"{row['case']:>16}: no compensator: {row['compensation_error']}", flush=True)
         return
     w = row["worst"]
-    print(f"{row['case']:>16}: fixed ≤ {w['fixed_db']:.2f} dB / {w['fixed_pct']:.2f} %, "
-          f"adaptive ≤ {w['adaptive_db']:.2f} dB / {w['adaptive_pct']:.2f} % "
+    why = {m: row[m].get("abort_reason") for m in ("fixed", "adaptive")}
+    print(f"{row['case']:>16}: fixed ≤ {w['fixed_db']:.2f} dB / {w['fixed_pct']:.2f} %"
+          f"{_aborted(why['fixed'])}, "
+          f"adaptive ≤ {w['adaptive_db']:.2f} dB / {w['adaptive_pct']:.2f} %"
+          f"{_aborted(why['adaptive'])} "
           f"({'meets' if row['adaptive_meets'] else 'DOES NOT meet'} 1 dB / 0.5 %)",
           flush=True)  # fmt: skip
     fx, ad = row["fixed"].get("resonances", []), row["adaptive"].get("resonances", [])
-    for rf, ra in zip(fx, ad, strict=False):
-        print(f"{'':>18}{ra['shape']:<28} {ra['f_ref_hz']:6.2f} Hz  fixed {rf['err_db']:+.2f} dB"
-              f" {rf['f_err_pct']:+.2f} %   adaptive {ra['err_db']:+.2f} dB "
-              f"{ra['f_err_pct']:+.2f} %", flush=True)  # fmt: skip
+    if not (fx or ad):
+        return
+    print(f"{'':>18}{'resonance':<22} {'f ref':>7}   {'fixed: dB (pred)  % (pred)':<29}"
+          f"{'adaptive: dB (pred)  % (pred)'}", flush=True)  # fmt: skip
+    for i in range(max(len(fx), len(ad))):
+        rf = fx[i] if i < len(fx) else None
+        ra = ad[i] if i < len(ad) else None
+        r = rf or ra
+        print(f"{'':>18}{r['shape']:<22} {r['f_ref_hz']:5.2f} Hz  {_cell(rf)}  {_cell(ra)}",
+              flush=True)  # fmt: skip
 
 
 def main() -> None:
@@ -235,6 +277,25 @@ def main() -> None:
             a.json.write_text(json.dumps(rows, indent=1, default=float))
     met = sum(r["adaptive_meets"] for r in rows)
     print(f"adaptive meets 1 dB / 0.5 % on {met} of {len(rows)} cases")
+    print(budget_line(rows))
+
+
+def budget_line(rows: list[dict]) -> str:
+    """How much of the finished runs' resonance errors the in-run prediction from their
+    own tracking explains: the largest and the median ``|err − pred|`` (dB, %)."""
+    d_db, d_pct = [], []
+    for row in rows:
+        for mode in ("fixed", "adaptive"):
+            for r in row.get(mode, {}).get("resonances", []):
+                if r.get("pred_err_db") is not None:
+                    d_db.append(abs(r["err_db"] - r["pred_err_db"]))
+                    d_pct.append(abs(r["f_err_pct"] - r["pred_f_err_pct"]))
+    if not d_db:
+        return "no finished run to budget"
+    return (f"error budget: over {len(d_db)} resonances of finished runs the in-run "
+            f"prediction from the run's own tracking is within {max(d_db):.2f} dB (median "
+            f"{np.median(d_db):.2f}) and {max(d_pct):.2f} % (median {np.median(d_pct):.2f}) of "
+            "the run's error: what tracking does not explain")  # fmt: skip
 
 
 if __name__ == "__main__":
