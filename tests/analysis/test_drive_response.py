@@ -49,3 +49,17 @@ def test_interpolate_stack_holds_outside_the_valid_lines():
     out = interpolate_stack(f, H, np.array([0.0, 1.5, 5.0]), valid=[False, True, True, False])
     np.testing.assert_allclose(out[:, 0, 1], [1 + 1j, 2.0, 3 - 1j])
     assert out.shape == (3, 2, 2)
+
+
+def test_a_long_record_is_filtered_in_chunks_of_the_model():
+    fs = 100.0
+    x = np.random.default_rng(1).standard_normal(20000)  # 2^15 lines: several chunks
+    calls = []
+
+    def delay(f):
+        calls.append(f.size)
+        return np.exp(-2j * np.pi * f * 3 / fs)  # three samples
+
+    y = drive_response(x, fs, delay)
+    assert len(calls) > 1 and max(calls) <= 8192
+    np.testing.assert_allclose(y[3:], x[:-3], atol=1e-9)

@@ -30,6 +30,9 @@ from rths.errors import DataError
 
 __all__ = ["drive_response", "interpolate_stack"]
 
+#: frequencies the model is evaluated at per call
+CHUNK = 8192
+
 
 def drive_response(
     drive: np.ndarray,
@@ -45,7 +48,8 @@ def drive_response(
     drive : (n,) the drive record (its unit is the FRF's input unit)
     fs : sample rate (Hz)
     frf : callable, ``frf(freq)`` → ``(n_freq,)`` or ``(n_freq, k)`` complex, output per unit
-        drive at ``freq`` (Hz); called once on the FFT grid up to ``f_max``
+        drive at ``freq`` (Hz); called on the FFT grid up to ``f_max``, at most
+        :data:`CHUNK` lines at a time
     f_max : float, optional
         The model is evaluated up to this frequency (Hz) and taken as zero above it
         (default: Nyquist). A prediction read below ``f_max`` is unaffected (the FFT's
@@ -66,11 +70,17 @@ def drive_response(
     X = np.fft.rfft(x, size)
     freq = np.fft.rfftfreq(size, 1.0 / fs)
     top = freq.size if f_max is None else int(np.searchsorted(freq, f_max, side="right"))
-    H = np.asarray(frf(freq[:top]))
-    if H.shape[0] != top:
-        raise DataError(f"the model returned {H.shape[0]} lines for {top} frequencies")
-    Y = np.zeros((freq.size, *H.shape[1:]), complex)
-    Y[:top] = H * (X[:top] if H.ndim == 1 else X[:top, None])
+    Y = None
+    for lo in range(0, top, CHUNK):  # bounded memory for a large model (an FE support)
+        hi = min(lo + CHUNK, top)
+        H = np.asarray(frf(freq[lo:hi]))
+        if H.shape[0] != hi - lo:
+            raise DataError(f"the model returned {H.shape[0]} lines for {hi - lo} frequencies")
+        if Y is None:
+            Y = np.zeros((freq.size, *H.shape[1:]), complex)
+        Y[lo:hi] = H * (X[lo:hi] if H.ndim == 1 else X[lo:hi, None])
+    if Y is None:
+        raise DataError(f"no line of the drive's spectrum lies below f_max = {f_max} Hz")
     return np.fft.irfft(Y, size, axis=0)[:n]
 
 
