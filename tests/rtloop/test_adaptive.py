@@ -273,12 +273,12 @@ def test_a_wrong_initial_compensator_freezes_reverts_and_ends_safely(tmp_path):
         assert rec.channel(f"cmd_{a}")[-1] == 0.0
 
 
-def test_a_revert_goes_to_the_start_when_the_last_safe_set_is_the_failing_one():
-    """The guard reverts to the last safe set; when that set is (within 5 % of the trust
-    region) the applied one — a loop brought slowly to the edge — reverting to it would
-    change nothing, so it goes to the start the gate judged, and says so."""
+def test_a_revert_moves_the_coefficients_to_the_last_safe_set_without_a_jump():
+    """The guard's revert: the estimate restarts at the last safe set at once, the applied
+    coefficients follow it first order (time constant REVERT_S) while frozen — a jump of θ
+    would be a step of the command."""
     from rths.io.config import AdaptationConfig
-    from rths.rtloop.adaptive import adaptive_events, build_adaptive_law
+    from rths.rtloop.adaptive import build_adaptive_law
     from rths.rtloop.kernel import (
         _adaptive_update,
         _new_adaptive_state,
@@ -289,25 +289,19 @@ def test_a_revert_goes_to_the_start_when_the_last_safe_set_is_the_failing_one():
     law = build_adaptive_law(AdaptationConfig(), fs=1024.0, band_hz=(0.5, 20.0),
                              predicted_rms=np.full(2, 1e-3), detector_limit=5e-3)  # fmt: skip
     a = law.params(run_schedule(1024.0, ramp_up_s=1.0, duration_s=10.0, ramp_down_s=1.0))
-    width = law.hi - law.lo
-    edge = law.theta0 + np.array([0.2, 0.3, 0.05])  # far from the start, inside the region
-    for offset, expected in ((0.01, law.theta0), (0.2, edge)):
-        ad = _new_adaptive_state(a)
-        ad.safe[:] = edge
-        ad.theta[:] = edge + offset * width  # the applied set, `offset` of the region away
-        before = ad.theta.copy()
-        to_start = _revert(0, a, ad)
-        assert to_start == (offset < 0.05)
-        np.testing.assert_array_equal(ad.est, expected)
-        np.testing.assert_array_equal(ad.theta, before)  # moved while frozen, not jumped
-        ad.ast[0], ad.ast[2] = 3, 10**9  # frozen after the revert, hold not over
-        z = np.zeros(2)
-        for k in range(1, 308):
-            _adaptive_update(a.n_start + k, 0, a, ad, z, z, z)
-        np.testing.assert_allclose(
-            ad.theta - expected, (before - expected) * (1 - a.revert_follow) ** 307, atol=1e-15
-        )
-    ad.ast[3] = 1
-    ad.events[0] = [2048, 5, 1, 1.2]
-    (ev,) = adaptive_events(ad, 1024.0, ["X1", "X2"])
-    assert ev[1] == "adapt_revert" and "to the start" in ev[2] and ev[3] == "cmd_X2"
+    safe = law.theta0 + np.array([0.1, 0.2, 0.05])
+    ad = _new_adaptive_state(a)
+    ad.safe[:] = safe
+    ad.theta[:] = law.theta0 + np.array([0.2, 0.35, -0.05])
+    before = ad.theta.copy()
+    _revert(0, a, ad)
+    np.testing.assert_array_equal(ad.est, safe)
+    np.testing.assert_array_equal(ad.theta, before)  # moved while frozen, not jumped
+    ad.ast[0], ad.ast[2] = 3, 10**9  # frozen after the revert, hold not over
+    z = np.zeros(2)
+    for k in range(1, 308):
+        _adaptive_update(a.n_start + k, 0, a, ad, z, z, z)
+    assert a.revert_follow == pytest.approx(1 - np.exp(-1 / (REVERT_S * 1024.0)))
+    np.testing.assert_allclose(
+        ad.theta - safe, (before - safe) * (1 - a.revert_follow) ** 307, atol=1e-15
+    )

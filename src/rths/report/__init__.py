@@ -21,6 +21,8 @@ _EXPORTS = {
     "frf_coherence_figure": ".frf_figures",
     "ground_force_figure": ".run_figures",
     "in_loop_transfer": ".run_report",
+    "actuator_tracking": ".run_report",
+    "MIN_DRIVE_SHARE": ".run_report",
     "tracking_prediction": ".run_report",
     "judged_against": ".planning",
     "MAX_BODE_PAIRS": ".frf_figures",

@@ -60,14 +60,16 @@ from rths.signals.spectral import auto_psd
 from rths.transfer.above_band import tracking_band
 
 if TYPE_CHECKING:
-    from collections.abc import Sequence
+    from collections.abc import Callable, Sequence
 
     from rths.rtloop.session import RTHSSession, RunResult
     from rths.rtloop.setup import LoopSetup
 
 __all__ = [
+    "MIN_DRIVE_SHARE",
     "RunComparison",
     "above_band_measurement",
+    "actuator_tracking",
     "adaptive_summary",
     "compare_run",
     "in_loop_transfer",
@@ -243,19 +245,12 @@ def above_band_measurement(
     return per, policy
 
 
-def in_loop_transfer(record: RunRecord, setup: LoopSetup, sl: slice, nperseg: int):
-    """The transfer system as the run saw it, ``(freq, Â_pose)``.
-
-    Per actuator the ratio of the measured and the desired displacement's cross-spectra
-    with the stage drive, ``Â_i = S_{s,x_m,i} / S_{s,x_d,i}`` (the drive as instrument: it is
-    known and uncorrelated with the converter noise, so the estimate is unbiased where the
-    feedback ``K`` correlates ``x_d`` with the LVDT noise near the coupled modes and a plain
-    ``S_{x_d,x_m}/S_{x_d,x_d}`` is not; the desired motions of a test are correlated, so a
-    MIMO estimate is ill-posed; the table's actuators are uncoupled, Franco 2016, §2.4.2),
-    mapped to the loop's pose coordinates through the kinematics:
-    ``Â_pose = M⁻¹ diag(Â_act) M`` with ``M = J G_q``. An actuator the test does not move
-    keeps ``Â_i = 1``.
-    """
+def actuator_tracking(
+    record: RunRecord, setup: LoopSetup, sl: slice, nperseg: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The tracking each actuator had during the run, ``(freq, Â_act)`` with ``Â_act``
+    ``(n_freq, n_act)``: ``S_{s,x_m,i} / S_{s,x_d,i}`` with the stage drive as instrument
+    (:func:`in_loop_transfer`); an actuator the test does not move keeps ``Â_i = 1``."""
     fs = record.fs
     n_act = setup.n_act
     stage = record.channel("stage")[sl]
@@ -272,11 +267,30 @@ def in_loop_transfer(record: RunRecord, setup: LoopSetup, sl: slice, nperseg: in
     if not moved.any():
         raise DataError("the run drove no actuator: there is no transfer system to estimate")
     diag[:, moved] = h_m[:, moved] / h_d[:, moved]
+    return freq, diag
+
+
+def _to_pose(setup: LoopSetup, diag: np.ndarray) -> np.ndarray:
+    """``M⁻¹ diag(Â_act) M`` (``M = J G_q``) for a stack ``(n_freq, n_act)``."""
     M = setup.J @ setup.Gq  # (n_act, r) pose → actuator lengths
-    A_act = np.zeros((freq.size, n_act, n_act), complex)
-    A_act[:, np.arange(n_act), np.arange(n_act)] = diag
-    Mp = np.linalg.pinv(M)
-    return freq, Mp @ A_act @ M
+    return np.einsum("ij,fj,jk->fik", np.linalg.pinv(M), diag, M)
+
+
+def in_loop_transfer(record: RunRecord, setup: LoopSetup, sl: slice, nperseg: int):
+    """The transfer system as the run saw it, ``(freq, Â_pose)``.
+
+    Per actuator the ratio of the measured and the desired displacement's cross-spectra
+    with the stage drive, ``Â_i = S_{s,x_m,i} / S_{s,x_d,i}`` (the drive as instrument: it is
+    known and uncorrelated with the converter noise, so the estimate is unbiased where the
+    feedback ``K`` correlates ``x_d`` with the LVDT noise near the coupled modes and a plain
+    ``S_{x_d,x_m}/S_{x_d,x_d}`` is not; the desired motions of a test are correlated, so a
+    MIMO estimate is ill-posed; the table's actuators are uncoupled, Franco 2016, §2.4.2),
+    mapped to the loop's pose coordinates through the kinematics:
+    ``Â_pose = M⁻¹ diag(Â_act) M`` with ``M = J G_q``. An actuator the test does not move
+    keeps ``Â_i = 1``.
+    """
+    freq, diag = actuator_tracking(record, setup, sl, nperseg)
+    return freq, _to_pose(setup, diag)
 
 
 #: Lines whose stage-drive PSD is below this share of its in-band median carry no tracking
@@ -291,26 +305,33 @@ def tracking_prediction(
     nperseg: int,
     *,
     coordinates: str | None = None,
+    corrections: Sequence[Callable[[np.ndarray], np.ndarray]] | None = None,
 ) -> np.ndarray:
     """The total lateral ground force the TPHS loop predicts with the run's own tracking,
     as a record sample for sample with the run's (N).
 
-    ``Â_pose`` of :func:`in_loop_transfer` on the window ``sl`` (interpolated between the
-    lines the stage drive excites, PSD ≥ :data:`MIN_DRIVE_SHARE` of its in-band median, and
-    held beyond them) closes ``F_r = (I + P Â N)⁻¹ P_i F_i`` of the test's coordinates
-    (``coordinates``: ``"6dof"`` or ``"lateral"``, default the system's coupling), and the
-    recorded stage drive, from the record's first sample, is filtered through the ground
-    force per unit stage displacement (:func:`rths.analysis.drive_response.drive_response`,
-    evaluated up to twice the band the table tracks). Read with the run's estimator on the
-    run's window, its resonances are what the tracking alone makes of the test (module
-    notes); with ``Â = I`` the same path reproduces the full-system reference.
+    Each actuator's tracking of :func:`actuator_tracking` on the window ``sl`` (interpolated
+    between the lines the stage drive excites, PSD ≥ :data:`MIN_DRIVE_SHARE` of its in-band
+    median, and held beyond them), mapped to the loop's pose (:func:`in_loop_transfer`),
+    closes ``F_r = (I + P Â N)⁻¹ P_i F_i`` of the test's coordinates (``coordinates``:
+    ``"6dof"`` or ``"lateral"``, default the system's coupling), and the recorded stage
+    drive, from the record's first sample, is filtered through the ground force per unit
+    stage displacement (:func:`rths.analysis.drive_response.drive_response`, evaluated up to
+    twice the band the table tracks). Read with the run's estimator on the run's window, its
+    resonances are what the tracking alone makes of the test (module notes); with ``Â = I``
+    the same path reproduces the full-system reference.
+
+    ``corrections`` asks what the run would have given with other tracking: each is a
+    callable ``c(freq) → (n_freq, n_act)`` multiplying every actuator's measured tracking
+    (e.g. an adaptive pre-filter ``Θ`` at other coefficients); the result is then ``(N, k)``,
+    one column per correction.
     """
     from rths.analysis.drive_response import drive_response, interpolate_stack
 
     system = session.system
     fs = record.fs
     coords = coordinates or ("lateral" if system.coupling == "lateral" else "6dof")
-    fa, A_pose = in_loop_transfer(record, session.setup, sl, nperseg)
+    fa, diag = actuator_tracking(record, session.setup, sl, nperseg)
     stage = record.channel("stage")
     _, p_drive = auto_psd(stage[sl], fs, nperseg=nperseg)
     lo, hi = tracking_band(system)
@@ -320,8 +341,14 @@ def tracking_prediction(
 
     def ground_force(freq: np.ndarray) -> np.ndarray:
         fr = substructure_frfs(system, freq, coords)
-        A = interpolate_stack(fa, A_pose, freq, valid)
-        return (S_g @ tphs(fr.P, fr.N, fr.Pi, fr.O, A_hat=A).output)[:, 0, 0]
+        d = interpolate_stack(fa, diag, freq, valid)
+        cols = [None] if corrections is None else corrections
+        out = [
+            (S_g @ tphs(fr.P, fr.N, fr.Pi, fr.O, A_hat=_to_pose(
+                session.setup, d if c is None else d * c(freq))).output)[:, 0, 0]
+            for c in cols
+        ]  # fmt: skip
+        return out[0] if corrections is None else np.column_stack(out)
 
     return drive_response(stage, fs, ground_force, f_max=min(2 * hi, fs / 2))
 

@@ -24,6 +24,7 @@ _EXPORTS = {
     "adaptive_channels": ".adaptive",
     "adaptive_events": ".adaptive",
     "AdaptiveLaw": ".adaptive",
+    "REVERT_S": ".adaptive",
     "AdaptiveState": ".kernel",
     "build_adaptive_law": ".adaptive",
     "build_loop_setup": ".setup",

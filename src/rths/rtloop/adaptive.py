@@ -35,15 +35,15 @@ amplified some 10⁴ times and tripped the velocity limit) and estimates ``θ`` 
   ``guard_fraction`` × the instability detector's limit, or grown by ``growth`` in RMS since
   the last checkpoint (every ``check_s``, base at least the predicted RMS), adaptation
   freezes for ``hold_s`` and reverts to the last safe set (the candidate of the checkpoint
-  before the last, i.e. a set the loop ran with for a whole interval without growth) —
-  or, when that set is the failing one (within 5 % of the trust region of the applied set:
-  a loop the adaptation brought slowly to the edge, every checkpoint confirming a small
-  step, as plates-2-2 of ``benchmarks/bench_adaptive.py`` did at 121 s, where reverting
-  to it changed nothing and the detector aborted 0.4 s later), to the start the gate
-  judged. The estimate restarts there at once; the applied coefficients move to it with a
-  time constant of :data:`REVERT_S` (a jump of ``θ`` is a step of the command, a kick to
-  the mode that is growing); after ``max_reverts`` it stays frozen. Each is an event in
-  the run's record.
+  before the last, i.e. a set the loop ran with for a whole interval without growth). The
+  estimate restarts there at once; the applied coefficients move to it with a time
+  constant of :data:`REVERT_S` (a jump of ``θ`` is a step of the command, a kick to the
+  mode that is growing); after ``max_reverts`` it stays frozen. Each is an event in the
+  run's record. (Reverting to the start instead when the last safe set is the applied one
+  was tried and dropped: the guard also fires on a burst of the random drive — every case
+  of ``benchmarks/bench_adaptive.py`` at 121 s, same seed — and the drift cases then lost
+  their adaptation for the rest of the run, drift-all 1.86 dB at the in-phase rocking in
+  ``tests/rtloop/test_adaptive_comparison.py``.)
 
 The coefficients and the status are recorded per sample (``theta_<act>_<j>``,
 ``adapt_status``, :func:`adaptive_channels`).
@@ -210,15 +210,14 @@ def adaptive_events(
     """Events the step left in ``ad`` from number ``start``: ``(time_s, kind, text,
     channel)`` (kinds ``adapt_start``, ``adapt_revert``, ``adapt_frozen``,
     ``adapt_trust``)."""
-    kinds = {1: "adapt_start", 2: "adapt_revert", 3: "adapt_frozen", 4: "adapt_trust",
-             5: "adapt_revert"}  # fmt: skip
+    kinds = {1: "adapt_start", 2: "adapt_revert", 3: "adapt_frozen", 4: "adapt_trust"}
     n = min(int(ad.ast[3]), ad.events.shape[0])
     out = []
     for k, kind, act, value in ad.events[start:n]:
         kind, act = int(kind), int(act)
         channel = f"cmd_{actuators[act]}" if 0 <= act < len(actuators) else ""
         text = ADAPT_EVENTS[kind]
-        if kind in (2, 5):
+        if kind == 2:
             text += f" (envelope {value:.2f} × its trigger)"
         elif kind == 3:
             text += f" ({int(value)} reverts)"

@@ -216,12 +216,7 @@ ADAPT_EVENTS = {
     2: "envelope grew: adaptation frozen and reverted to the last safe set",
     3: "too many reverts: adaptation frozen for the rest of the run",
     4: "a coefficient reached the trust region",
-    5: "envelope grew: adaptation frozen and reverted to the start (the last safe set was "
-    "the failing one)",
 }
-#: a last safe set within this share of the trust region's width of the applied one (every
-#: coefficient, every actuator) is the failing set itself: a revert goes to the start
-SAME_SET = 0.05
 
 
 class Compensation(NamedTuple):
@@ -535,28 +530,17 @@ def _adaptive_event(ast, events, k, kind, actuator, value):  # pragma: no cover 
 
 @njit
 def _revert(k, a, ad):  # pragma: no cover - compiled
-    """Back to the last safe set — or to the start (``a.theta0``, the set the gate judged)
-    when the last safe set is, within :data:`SAME_SET` of the trust region, the set that
-    is failing (a loop brought slowly to the edge: the checkpoints confirmed each step).
-    The estimate restarts from it at once; the applied coefficients move to it while frozen
-    (``a.revert_follow``: a jump of ``θ`` is a step of the command that kicks the very mode
-    that is growing). Returns 1 for the start, 0 for the last safe set."""
+    """Back to the last safe set: the estimate restarts from it at once; the applied
+    coefficients move to it while frozen (``a.revert_follow``: a jump of ``θ`` is a step of
+    the command that kicks the very mode that is growing)."""
     theta, est, P, safe, cand = ad.theta, ad.est, ad.P, ad.safe, ad.cand
-    same = True
     for i in range(theta.shape[0]):
         for j in range(3):
-            if abs(theta[i, j] - safe[i, j]) > SAME_SET * (a.hi[i, j] - a.lo[i, j]):
-                same = False
-    for i in range(theta.shape[0]):
-        for j in range(3):
-            if same:
-                safe[i, j] = a.theta0[i, j]
             est[i, j] = safe[i, j]
             cand[i, j] = safe[i, j]
             for m in range(3):
                 P[i, j, m] = a.p0 if j == m else 0.0
         ad.genv_chk[i] = ad.genv[i]
-    return 1 if same else 0
 
 
 @njit
@@ -664,9 +648,9 @@ def _adaptive_update(k, mode, a, ad, xd, xm, kfb):  # pragma: no cover - compile
                 if r_gr > 1.0 and r_gr > ratio:
                     worst, ratio = i, r_gr
         if worst >= 0:
-            to_start = _revert(k, a, ad)
+            _revert(k, a, ad)
             ast[1] += 1
-            _adaptive_event(ast, events, k, 5 if to_start else 2, worst, np.sqrt(ratio))
+            _adaptive_event(ast, events, k, 2, worst, np.sqrt(ratio))
             if ast[1] >= a.max_reverts:
                 status = 4
                 _adaptive_event(ast, events, k, 3, -1, ast[1])

@@ -1,0 +1,159 @@
+"""What a run's resonances would have been with other tracking: where a generated system's
+error comes from, and what three coefficients per actuator chosen for the resonances reach.
+
+From a finished run of ``benchmarks/bench_adaptive.py`` (its record ``CASE-fixed.h5`` or
+``CASE-adaptive.h5``) and the in-run prediction (:func:`rths.report.run_report.
+tracking_prediction`, within 0.22 dB of every finished run of the comparison), per resonance
+(dB and frequency % against the full-system reference, both read with the run's estimator):
+
+- the run's tracking as measured, then with one group of actuators made ideal
+  (``Â_i = 1``: the lateral ``X``, the vertical ``Z``), with every gain or every phase made
+  ideal — which part of the tracking sets which error;
+- one Gauss–Newton step of the adaptive pre-filter's coefficients ``θ`` (every actuator at
+  once, inside the trust region, ridge towards the design) on the predicted resonance
+  levels, linearised at the run's own tracking: what the structure ``Θ(z)`` of
+  :mod:`rths.transfer.prefilter` reaches when its three coefficients per actuator are chosen
+  for the resonances rather than for the tracking error over the spectrum (the ATS
+  criterion the loop's estimator uses).
+
+Run: ``python benchmarks/adaptive_whatif.py CASE [CASE …] --records DIR [--mode fixed]``
+(an adaptive run's record: every change is relative to the coefficients it ran with).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import bench_adaptive as B
+
+#: relative step of the sensitivities, and the ridge weights tried (× 1/trust width²)
+STEP = 0.01
+RIDGES = (3.0, 1.0, 0.3)
+
+
+def _window(session, record) -> slice:
+    """The comparison's steady window of a finished run (``compare_run``)."""
+    cfg = session.config
+    fs = record.fs
+    n_up = round(cfg.run.ramp_up_s * fs)
+    n_down = round(cfg.run.ramp_down_s * fs)
+    n_end = record.n_samples - 1 - n_down
+    return slice(n_up + round(cfg.run.settle_s * fs), n_end)
+
+
+def whatif(name: str, records: Path, mode: str) -> None:
+    from rths.analysis.drive_response import drive_response, interpolate_stack
+    from rths.analysis.modes import plane_modes
+    from rths.analysis.planning import blwn_psd, lateral_sum
+    from rths.analysis.run_window import comparison_nperseg
+    from rths.io.records import read_run
+    from rths.models.substructures import coupled_ground_force
+    from rths.report.run_report import actuator_tracking, peak_near, tracking_prediction
+    from rths.rtloop.session import RTHSSession
+    from rths.signals.frf import estimate_frf
+    from rths.transfer.prefilter import prefilter_lowpass, prefilter_response
+
+    case = B.CASES[name]
+    session = RTHSSession(B._config(B.case_dict(case, mass_scale=case.run_mass_scale,
+                                                adaptive=True)))  # fmt: skip
+    record = read_run(records / f"{name}-{mode}.h5")
+    fs, sl = record.fs, _window(session, record)
+    nperseg = comparison_nperseg(sl.stop - sl.start)
+    system, law = session.system, session.setup.adaptive
+    acts = session.setup.actuators
+    na = len(acts)
+    lp = prefilter_lowpass(law.lowpass_hz, fs)
+    stage = record.channel("stage")
+    S = lateral_sum(system, system.support_isolators.n)
+    ref = drive_response(stage, fs, lambda f: (S @ coupled_ground_force(system, f))[:, 0, 0],
+                         f_max=2 * max(system.band_hz[1], system.exciter.cutoff_hz))  # fmt: skip
+    modes = plane_modes(system, system.band_hz[1])
+    ex = system.exciter
+
+    def errors(corrections) -> np.ndarray:
+        """(n_corrections, n_modes, 2): dB and % of each resonance against the reference."""
+        y = tracking_prediction(session, record, sl, nperseg, corrections=corrections)
+        est = estimate_frf(stage[sl], np.column_stack([y[sl], ref[sl]]), fs, nperseg=nperseg)
+        t = np.abs(est.H[:, :, 0]) ** 2 * blwn_psd(est.freq, ex.rms, ex.cutoff_hz,
+                                                   ex.order)[:, None]  # fmt: skip
+        out = np.zeros((len(corrections), len(modes), 2))
+        for i, m in enumerate(modes):
+            f_ref, v_ref = peak_near(est.freq, t[:, -1], m.freq_hz)
+            for j in range(len(corrections)):
+                f_p, v_p = peak_near(est.freq, t[:, j], f_ref)
+                out[j, i] = 10 * np.log10(v_p / v_ref), 100 * (f_p - f_ref) / f_ref
+        return out
+
+    def theta_correction(theta):
+        return lambda f: prefilter_response(theta, law.d1, lp, f, fs)
+
+    ideal = {  # multiply the measured tracking by its own inverse where it is made ideal
+        "measured": None,
+        "X ideal": [a.startswith("X") for a in acts],
+        "Z ideal": [a.startswith("Z") for a in acts],
+        "gains ideal": "gain",
+        "phases ideal": "phase",
+    }
+    fa, diag = actuator_tracking(record, session.setup, sl, nperseg)
+
+    def inverse_of(kind):
+        def c(f):
+            d = interpolate_stack(fa, diag, f)
+            if kind == "gain":
+                return 1 / np.abs(d)
+            if kind == "phase":
+                return np.exp(-1j * np.angle(d))
+            return np.where(np.asarray(kind, bool)[None, :], 1 / d, 1.0)
+
+        return c
+
+    corr = [(lambda f: np.ones((f.size, na), complex)) if v is None else inverse_of(v)
+            for v in ideal.values()]  # fmt: skip
+    base = np.tile([1.0, 0.0, 0.0], (na, 1))
+    # sensitivities of the resonance levels to θ at the run's own tracking (θ = design)
+    cands = [base]
+    for a in range(na):
+        for j in range(3):
+            th = base.copy()
+            th[a, j] += STEP
+            cands.append(th)
+    E = errors(corr + [theta_correction(t) for t in cands])
+    print(f"{name} ({mode} run): resonance errors, dB / % against the full-system reference")
+    shapes = [m.shape for m in modes]
+    print(f"  {'':<22}" + "".join(f"{s[:20]:>22}" for s in shapes))
+    for k, label in enumerate(ideal):
+        print(f"  {label:<22}" + "".join(f"{e[0]:+9.2f} dB {e[1]:+6.2f} %" for e in E[k]))
+    E0 = E[len(corr)]
+    J = (E[len(corr) + 1 :, :, 0] - E0[:, 0]) / STEP  # (3 na, n_modes)
+    width = np.tile(law.hi[0] - law.lo[0], na)
+    best = None
+    for mu in RIDGES:
+        Aug = np.vstack([J.T, np.sqrt(mu) * np.diag(1 / width)])
+        d = np.linalg.lstsq(Aug, np.r_[-E0[:, 0], np.zeros(3 * na)], rcond=None)[0]
+        th = np.clip(base + d.reshape(na, 3), law.lo, law.hi)
+        (e,) = errors([theta_correction(th)])
+        if best is None or np.max(np.abs(e[:, 0])) < np.max(np.abs(best[1][:, 0])):
+            best = (th, e, mu)
+    th, e, mu = best
+    cells = "".join(f"{x[0]:+9.2f} dB {x[1]:+6.2f} %" for x in e)
+    move = np.round(np.max(np.abs(th - base), axis=0), 3)
+    print(f"  {'θ for the resonances':<22}{cells}   (ridge {mu:g}; largest move {move})")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("cases", nargs="+")
+    ap.add_argument("--records", type=Path, default=Path("bench_adaptive_out"))
+    ap.add_argument("--mode", default="fixed", choices=("fixed", "adaptive"))
+    a = ap.parse_args()
+    for name in a.cases:
+        whatif(name, a.records, a.mode)
+
+
+if __name__ == "__main__":
+    main()
