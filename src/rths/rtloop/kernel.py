@@ -67,7 +67,8 @@ pose in m and rad, ground forces in N, accelerations in m/s²)
     (m); ``ref`` (na,) the predicted RMS (m); ``growth`` RMS growth ratio between
     checkpoints that reverts; ``n_start`` first sample adapted; ``n_check`` checkpoint
     interval; ``n_hold`` samples frozen after a revert; ``max_reverts`` reverts after
-    which it stays frozen (all int64 but the factors).
+    which it stays frozen (all int64 but the factors); ``revert_follow`` the factor per
+    sample of the applied coefficients' first-order move to the reverted set.
 ``p.kin`` — :class:`Kinematics`
     ``Tw`` (r, nf) forces (N) → wrench at the interface reference; ``Gq`` (6, r) interface
     pose → platen-origin pose (m, rad); ``J`` (na, 6) platen pose → actuator
@@ -253,6 +254,7 @@ class Adaptive(NamedTuple):
     n_check: int
     n_hold: int
     max_reverts: int
+    revert_follow: float
 
 
 class AdaptiveState(NamedTuple):
@@ -379,7 +381,7 @@ def fixed_adaptive() -> Adaptive:
     e = np.zeros(0)
     return Adaptive(
         0, z, z, z, np.zeros(3), 0.0, 1.0, 0.0, 0.0, 0.0, np.zeros(5), e, 0.0, e, 0.0, e, e, 0.0,
-        0, 1, 0, 0,
+        0, 1, 0, 0, 0.0,
     )  # fmt: skip
 
 
@@ -528,11 +530,12 @@ def _adaptive_event(ast, events, k, kind, actuator, value):  # pragma: no cover 
 
 @njit
 def _revert(k, a, ad):  # pragma: no cover - compiled
-    """Back to the last safe set; the estimate restarts from it."""
+    """Back to the last safe set: the estimate restarts from it at once; the applied
+    coefficients move to it while frozen (``a.revert_follow``: a jump of ``θ`` is a step of
+    the command that kicks the very mode that is growing)."""
     theta, est, P, safe, cand = ad.theta, ad.est, ad.P, ad.safe, ad.cand
     for i in range(theta.shape[0]):
         for j in range(3):
-            theta[i, j] = safe[i, j]
             est[i, j] = safe[i, j]
             cand[i, j] = safe[i, j]
             for m in range(3):
@@ -567,6 +570,10 @@ def _adaptive_update(k, mode, a, ad, xd, xm, kfb):  # pragma: no cover - compile
                 for i in range(n):
                     genv_chk[i] = genv[i]
             status = 1
+    if status == 3 or status == 4:  # frozen after a revert: θ moves to the reverted set
+        for i in range(n):
+            for j in range(3):
+                theta[i, j] += a.revert_follow * (est[i, j] - theta[i, j])
     any_adapting = False
     n_before = ast[6]
     for i in range(n):
