@@ -35,8 +35,15 @@ amplified some 10⁴ times and tripped the velocity limit) and estimates ``θ`` 
   ``guard_fraction`` × the instability detector's limit, or grown by ``growth`` in RMS since
   the last checkpoint (every ``check_s``, base at least the predicted RMS), adaptation
   freezes for ``hold_s`` and reverts to the last safe set (the candidate of the checkpoint
-  before the last, i.e. a set the loop ran with for a whole interval without growth);
-  after ``max_reverts`` it stays frozen. Each is an event in the run's record.
+  before the last, i.e. a set the loop ran with for a whole interval without growth). The
+  estimate restarts there at once; the applied coefficients move to it with a time
+  constant of :data:`REVERT_S` (a jump of ``θ`` is a step of the command, a kick to the
+  mode that is growing); after ``max_reverts`` it stays frozen. Each is an event in the
+  run's record. (Reverting to the start instead when the last safe set is the applied one
+  was tried and dropped: the guard also fires on a burst of the random drive — every case
+  of ``benchmarks/bench_adaptive.py`` at 121 s, same seed — and the drift cases then lost
+  their adaptation for the rest of the run, drift-all 1.86 dB at the in-phase rocking in
+  ``tests/rtloop/test_adaptive_comparison.py``.)
 
 The coefficients and the status are recorded per sample (``theta_<act>_<j>``,
 ``adapt_status``, :func:`adaptive_channels`).
@@ -63,12 +70,17 @@ if TYPE_CHECKING:
     from collections.abc import Sequence
 
 __all__ = [
+    "REVERT_S",
     "AdaptiveLaw",
     "adaptive_channels",
     "adaptive_events",
     "build_adaptive_law",
     "coefficient_summary",
 ]
+
+
+#: time constant (s) of the applied coefficients' move to a reverted set
+REVERT_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -147,6 +159,7 @@ class AdaptiveLaw:
             n_check=max(1, round(s.check_s * fs)),
             n_hold=round(s.hold_s * fs),
             max_reverts=int(s.max_reverts),
+            revert_follow=float(1.0 - np.exp(-1.0 / (REVERT_S * fs))),
         )
 
 
