@@ -19,16 +19,8 @@ import sys
 
 import numpy as np
 
-__all__ = [
-    "RX_DATAGRAM",
-    "RX_GONE",
-    "RX_NONE",
-    "RX_OK",
-    "available",
-    "host_receive_sample",
-    "rx_buffers",
-    "server_receive_commands",
-]
+# the link's own plumbing (rths.lab.udp.host, rths.lab.udp.server), not a public API
+__all__: list[str] = []
 
 #: the expected datagram is in (host: the sample; server: the command, or no more data)
 RX_OK = 0
@@ -77,21 +69,22 @@ def available() -> bool:
     return _LIBC is not None
 
 
-def rx_buffers(size: int) -> dict:
-    """The arrays a kernel works on: the receive buffer (``size`` bytes) and its typed
-    views, a ``pollfd``, a ``timespec``, a ``sockaddr`` buffer and its length."""
+def rx_buffers(size: int) -> tuple:
+    """The arrays a kernel works on, as one bundle: the receive buffer (``size`` bytes),
+    its ``uint16``/``uint32``/``int64``/``float64`` views, a ``pollfd``, a ``timespec``, a
+    ``sockaddr`` buffer and its length."""
     buf = np.zeros(size + (-size) % 8, np.uint8)
-    return {
-        "buf": buf,
-        "u16": buf.view(np.uint16),
-        "u32": buf.view(np.uint32),
-        "i64": buf.view(np.int64),
-        "f64": buf.view(np.float64),
-        "pollfd": np.zeros(2, np.int32),  # fd, then events (POLLIN = 1) | revents << 16
-        "timespec": np.zeros(2, np.int64),
-        "addr": np.zeros(128, np.uint8),
-        "addrlen": np.zeros(1, np.uint32),
-    }
+    return (
+        buf,
+        buf.view(np.uint16),
+        buf.view(np.uint32),
+        buf.view(np.int64),
+        buf.view(np.float64),
+        np.zeros(2, np.int32),  # pollfd: fd, then events (POLLIN = 1) | revents << 16
+        np.zeros(2, np.int64),  # timespec
+        np.zeros(128, np.uint8),  # sockaddr
+        np.zeros(1, np.uint32),  # its length
+    )
 
 
 if _LIBC is not None:
@@ -125,13 +118,15 @@ if _LIBC is not None:
 
     @njit(nogil=True)
     def host_receive_sample(
-        fd, buf, u16, u32, i64, f64, pfd, ts, k, session, n_values, deadline_ns, values, meta
+        fd, rx, k, session, n_values, deadline_ns, values, meta
     ):  # pragma: no cover - compiled
-        """Receive on the host's connected socket until ``SAMPLE k`` of ``session`` with
-        ``n_values`` values is in (:data:`RX_OK`: ``values`` filled, ``meta`` = status,
-        controller time, arrival time), ``deadline_ns`` passes (:data:`RX_NONE`), another
-        datagram is in ``buf`` (:data:`RX_DATAGRAM`, ``meta[0]`` its size) or the
+        """Receive (``rx``: :func:`rx_buffers`) on the host's connected socket until
+        ``SAMPLE k`` of ``session`` with ``n_values`` values is in (:data:`RX_OK`:
+        ``values`` filled, ``meta`` = status, controller time, arrival time),
+        ``deadline_ns`` passes (:data:`RX_NONE`), another datagram is in the buffer
+        (:data:`RX_DATAGRAM`, ``meta[0]`` its size) or the
         controller's port is closed (:data:`RX_GONE`)."""
+        buf, u16, u32, i64, f64, pfd, ts = rx[0], rx[1], rx[2], rx[3], rx[4], rx[5], rx[6]
         size = 48 + 8 * n_values
         while True:
             n = _recv(fd, buf.ctypes, buf.shape[0], _MSG_DONTWAIT)
@@ -165,15 +160,7 @@ if _LIBC is not None:
     @njit(nogil=True)
     def server_receive_commands(
         fd,
-        buf,
-        u16,
-        u32,
-        i64,
-        f64,
-        pfd,
-        ts,
-        addr,
-        addrlen,
+        rx,
         peer,
         peer_len,
         session,
@@ -192,7 +179,10 @@ if _LIBC is not None:
         ``counts`` (commands, duplicate, late, out of order, as the Python tick). Returns
         :data:`RX_OK` when nothing more is there and either the command is in, ``wait`` is
         false or ``grace_end_ns`` passed; :data:`RX_DATAGRAM` with another datagram in
-        ``buf`` (size ``meta[0]``, sender in ``addr``/``addrlen``) for the Python path."""
+        the buffer (size ``meta[0]``, sender in the ``sockaddr`` of ``rx``) for the Python
+        path."""
+        buf, u16, u32, i64, f64, pfd, ts = rx[0], rx[1], rx[2], rx[3], rx[4], rx[5], rx[6]
+        addr, addrlen = rx[7], rx[8]
         size = 48 + 8 * n_in
         while True:
             addrlen[0] = addr.shape[0]

@@ -139,7 +139,7 @@ class UdpBackend(Backend):
         self._rt_refused: str | None = None
         # the receive buffer, shared with the compiled receive (rths.lab.udp.fastio)
         self._rx = fastio.rx_buffers(MAX_DATAGRAM)
-        self._rbuf = self._rx["buf"]
+        self._rbuf = self._rx[0]
         self._pending_n: int | None = None
         self._fast_values: np.ndarray | None = None
         self._fast_meta = np.zeros(4, np.int64)
@@ -671,10 +671,9 @@ class UdpBackend(Backend):
     def _fast_receive(self, k: int, deadline_ns: int):
         """The ordinary case compiled (:func:`rths.lab.udp.fastio.host_receive_sample`):
         the entry of sample ``k``, or None with anything else left for :meth:`_collect`."""
-        rx, meta, values = self._rx, self._fast_meta, self._fast_values
+        meta, values = self._fast_meta, self._fast_values
         code = fastio.host_receive_sample(
-            self._sock.fileno(), rx["buf"], rx["u16"], rx["u32"], rx["i64"], rx["f64"],
-            rx["pollfd"], rx["timespec"], k, self._session, values.shape[0], deadline_ns,
+            self._sock.fileno(), self._rx, k, self._session, values.shape[0], deadline_ns,
             values, meta,
         )  # fmt: skip
         if code == fastio.RX_OK:

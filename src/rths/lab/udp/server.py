@@ -166,7 +166,7 @@ class LabServer:
         self._y = np.zeros(n_out)
         # the receive buffer, shared with the compiled receive (rths.lab.udp.fastio)
         self._rx = fastio.rx_buffers(MAX_DATAGRAM)
-        self._rbuf = self._rx["buf"]
+        self._rbuf = self._rx[0]
         self._pending: tuple | None = None
         self._fast = bool(s.compiled_io and fastio.available() and family == socket.AF_INET)
         self._peer_raw = np.zeros(16, np.uint8)
@@ -366,10 +366,8 @@ class LabServer:
         meta[1] = int(have)
         counts[:] = 0
         code = fastio.server_receive_commands(
-            self.sock.fileno(), rx["buf"], rx["u16"], rx["u32"], rx["i64"], rx["f64"],
-            rx["pollfd"], rx["timespec"], rx["addr"], rx["addrlen"], self._peer_raw,
-            16 if self._peer is not None else -1, self._session, need,
-            self._last_cmd_sample, len(self.table.inputs), grace_end,
+            self.sock.fileno(), rx, self._peer_raw, 16 if self._peer is not None else -1,
+            self._session, need, self._last_cmd_sample, len(self.table.inputs), grace_end,
             self.state == "exchanging", self._fresh, meta, counts,
         )  # fmt: skip
         if counts[0] or counts[3]:
@@ -384,7 +382,7 @@ class LabServer:
             have = True
         if code != fastio.RX_DATAGRAM:
             return have, False
-        a = bytes(rx["addr"][:16])
+        a = bytes(rx[7][:16])
         addr = (socket.inet_ntoa(a[4:8]), int.from_bytes(a[2:4], "big"))
         self._pending = (int(meta[0]), addr)
         return have, True
