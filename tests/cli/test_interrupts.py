@@ -286,6 +286,8 @@ def test_ctrl_c_to_analyze_in_a_child(tmp_path, example_paths, after):
     proc = _child(["analyze", str(example_paths["6dof"]), "--out", str(out)])
     try:
         _when(out, after, proc)
+        if proc.poll() is not None:  # the files appeared and it ended while this test slept
+            pytest.fail(f"it ended before the Ctrl-C could be sent: {proc.communicate()}")
         proc.send_signal(signal.SIGINT)
         stdout, stderr = proc.communicate(timeout=120)
     finally:
