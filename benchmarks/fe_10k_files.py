@@ -1,4 +1,4 @@
-"""The 10 000-state FE support of ``tests/test_fe_10k_run.py``: ``examples/fe_plate.toml``
+"""The 10 000-state FE support of ``benchmarks/bench_fe_10k_run.py``: ``examples/fe_plate.toml``
 with its plate meshed finely (24 × 24 × 2 bricks, 5 625 DOFs) and the reduction keeping
 5 000 modes — 10 000 states in the loop."""
 

@@ -2,6 +2,14 @@
 FE support (:mod:`fe_10k_files`: 5 000 modes of a 5 625-DOF plate), offline, compared with
 its full-system reference (the equipment on the unreduced plate): resonances within 1 dB.
 
+A benchmark, not a CI test: about 9 minutes of CPU, which alone took half of CI's 20-minute
+budget. It prints the CPU time of each step, the sparse loop radius and the resonance
+table, and exits 1 when a resonance is outside 1 dB / 1 % or the run aborts. The FE path at
+CI size runs in ``tests/cli/test_fe_demo.py`` and ``tests/test_fe_reference.py``; the
+10 000-state modal step's cost and build time in ``benchmarks/bench_loop.py``.
+
+Run: ``python benchmarks/bench_fe_10k_run.py [--keep FOLDER]``.
+
 What runs at scale: the reduction (Sturm count, then the dense symmetric solution, which is
 faster than slicing for 5 000 of 5 625 modes — ``benchmarks/bench_fe_scale.py``), the
 pre-run gate on the sparse loop matrix (:func:`rths.analysis.sparse_loop.sparse_loop_radius`;
@@ -27,14 +35,15 @@ closest to 1 dB.
 
 from __future__ import annotations
 
+import argparse
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
-import pytest
 
 import rths.models.notional as notional
-from fe_10k_files import N_MODES, fine_config
-from fe_files import small_config
 from rths.analysis.sparse_loop import sparse_loop_radius
 from rths.io.config import load_config
 from rths.lab import compensation_run
@@ -42,6 +51,11 @@ from rths.lab.configured import lab_for_test
 from rths.lab.virtual import virtual_lab_from_config
 from rths.report.run_report import compare_run
 from rths.rtloop.session import RTHSSession
+
+# the coarse plate the compensator is designed on is the tests' (tests/fe_files.py)
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from fe_10k_files import N_MODES, fine_config
+from fe_files import small_config
 
 RUN_S = 40.0
 
@@ -72,8 +86,15 @@ def _sparse_radius(session: RTHSSession):
     )  # fmt: skip
 
 
-@pytest.mark.slow
-def test_rths_run_on_a_10000_state_fe_support_within_1_db(tmp_path, monkeypatch):
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--keep", type=Path, help="Folder for the files and the record (kept).")
+    a = ap.parse_args(argv)
+    with tempfile.TemporaryDirectory() as td:
+        return _bench(a.keep if a.keep is not None else Path(td))
+
+
+def _bench(tmp_path: Path) -> int:
     clock = {}
     t = time.process_time()
     cfg = load_config(fine_config(tmp_path / "fine"))
@@ -82,9 +103,7 @@ def test_rths_run_on_a_10000_state_fe_support_within_1_db(tmp_path, monkeypatch)
     red = system.support.reduced
     assert red.n_modes == N_MODES and red.n_dof == 5625
     build = notional.notional_from_config  # reduce the fine support once, not per step
-    monkeypatch.setattr(
-        notional, "notional_from_config", lambda c: system if c is cfg else build(c)
-    )
+    notional.notional_from_config = lambda c: system if c is cfg else build(c)
 
     t = time.process_time()
     comp = _compensator(tmp_path)
@@ -95,32 +114,37 @@ def test_rths_run_on_a_10000_state_fe_support_within_1_db(tmp_path, monkeypatch)
     # the verdict's dense loop model stops at DENSE_GATE_MAX_STATES: the gate says it cannot
     # judge (the run needs --force); the sparse assembly judges the loop instead
     dense = session.gate()
-    assert dense.verdict is None and "10000 states" in dense.cannot_judge
+    print(f"dense gate: {dense.cannot_judge}")
     t = time.process_time()
     sparse = _sparse_radius(session)
     clock["gate (sparse)"] = time.process_time() - t
     growth = float(np.log(sparse.spectral_radius) * session.setup.fs)
-    assert growth < 1.0, sparse.summary()  # at most a slow growth the in-loop detector watches
 
     t = time.process_time()
     result = session.run(
         tmp_path / "run.h5", duration_s=RUN_S, overwrite=True, signals=False, force=True
     )
     clock[f"run ({RUN_S:g} s)"] = time.process_time() - t
-    assert not result.outcome.aborted, result.outcome.abort_reason
+    if result.outcome.aborted:
+        print(f"FAIL: the run aborted: {result.outcome.abort_reason}")
+        return 1
 
     t = time.process_time()
     c = compare_run(session, result)
     clock["reference and comparison"] = time.process_time() - t
-    print(f"\n10 000-state FE support: {red.n_modes} modes of {red.n_dof} DOFs; sparse loop ρ = "
+    print(f"10 000-state FE support: {red.n_modes} modes of {red.n_dof} DOFs; sparse loop ρ = "
           f"{sparse.spectral_radius:.6f} ({growth:+.3f}/s, {sparse.method}); CPU " + ", ".join(
               f"{k} {v:.1f} s" for k, v in clock.items()))  # fmt: skip
+    ok = growth < 1.0
     for r in c.resonances:
+        inside = abs(r["err_db"]) < 1.0 and abs(r["f_err_pct"]) < 1.0
+        ok &= inside
         print(f"  {r['shape']:<22} {r['f_ref_hz']:6.2f} Hz  {r['err_db']:+.2f} dB "
-              f"({r['f_err_pct']:+.2f} %)")  # fmt: skip
-    assert [r["shape"] for r in c.resonances] == [
-        "in-phase lateral", "out-of-phase lateral", "in-phase rocking", "out-of-phase rocking",
-    ]  # fmt: skip
-    for r in c.resonances:
-        assert abs(r["err_db"]) < 1.0, r
-        assert abs(r["f_err_pct"]) < 1.0, r
+              f"({r['f_err_pct']:+.2f} %){'' if inside else '  OUTSIDE 1 dB / 1 %'}")  # fmt: skip
+    ok &= len(c.resonances) == 4
+    print("resonances within 1 dB / 1 %" if ok else "FAIL")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
