@@ -259,10 +259,18 @@ def test_warnings_of_a_command_that_ends_well_are_one_line_each(tmp_path, exampl
 
 
 # -- a real Ctrl-C to a child process -------------------------------------------------------
+def _as_from_a_terminal() -> None:
+    """The child's Ctrl-C as an operator's shell leaves it. A test run started in the
+    background of a non-interactive shell (``.ci/run &``) has SIGINT ignored, children
+    inherit that, and Python then rightly leaves it ignored: not the case under test."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _child(args: list[str]) -> subprocess.Popen:
     env = dict(os.environ, MPLBACKEND="Agg")
     return subprocess.Popen([sys.executable, "-m", "rths.cli.main", *args], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_as_from_a_terminal)  # fmt: skip
 
 
 def _when(out: Path, n_files: int, proc, timeout=120.0):
@@ -286,7 +294,7 @@ def test_ctrl_c_to_analyze_in_a_child(tmp_path, example_paths, after):
     proc = _child(["analyze", str(example_paths["6dof"]), "--out", str(out)])
     try:
         _when(out, after, proc)
-        if proc.poll() is not None:  # the files appeared and it ended while this test slept
+        if proc.poll() is not None:  # it finished between the files appearing and now
             pytest.fail(f"it ended before the Ctrl-C could be sent: {proc.communicate()}")
         proc.send_signal(signal.SIGINT)
         stdout, stderr = proc.communicate(timeout=120)
