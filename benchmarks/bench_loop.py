@@ -52,14 +52,20 @@ EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "notional_6dof.toml
 ACTS = ["X1", "X2", "Y1", "Z1", "Z2", "Z3"]
 
 
-def linear_config(fs: float = 1024.0):
+def linear_dict(fs: float = 1024.0) -> dict:
+    """The 6-DOF example on the linear lab (300 Hz actuators) at ``fs``, as a config dict
+    (``bench_udp.py`` serves it with ``rths lab-server``)."""
     d = tomllib.loads(EXAMPLE.read_text(encoding="utf-8"))
     wn = 2 * np.pi * 300.0
     model = {"num": [wn**2], "den": [1.0, 1.4 * wn, wn**2]}
     d["lab"].update(actuator_model="linear", linear={a: dict(model) for a in ACTS}, fs=fs)
     d["test"]["loop_rate_hz"] = fs
     d["run"]["safety"] = {"watchdog_missed": 10**9}  # measure, do not stop
-    return config_from_dict(d, str(EXAMPLE))
+    return d
+
+
+def linear_config(fs: float = 1024.0):
+    return config_from_dict(linear_dict(fs), str(EXAMPLE))
 
 
 # -- (a) -----------------------------------------------------------------------------------

@@ -38,32 +38,20 @@ import subprocess
 import sys
 import tempfile
 import time
-import tomllib
 from pathlib import Path
 
 import numpy as np
 import tomli_w
 
+from bench_loop import linear_dict  # the same linear lab as the loop benchmark
 from rths.io.config import config_from_dict
 from rths.lab.udp.host import LinkSettings, UdpBackend
 from rths.lab.udp.protocol import HEADER_SIZE, Msg, pack_header
 from rths.rtloop.session import RTHSSession
 
 ROOT = Path(__file__).resolve().parents[1]
-EXAMPLE = ROOT / "examples" / "notional_6dof.toml"
-ACTS = ["X1", "X2", "Y1", "Z1", "Z2", "Z3"]
 # the link's tolerances wide open: measure, do not stop (as watchdog_missed below)
 MEASURE = "timeout_s=0.5&loss_tolerance=0.5&max_consecutive_lost=2000"
-
-
-def linear_dict(fs: float) -> dict:
-    d = tomllib.loads(EXAMPLE.read_text(encoding="utf-8"))
-    wn = 2 * np.pi * 300.0
-    model = {"num": [wn**2], "den": [1.0, 1.4 * wn, wn**2]}
-    d["lab"].update(actuator_model="linear", linear={a: dict(model) for a in ACTS}, fs=fs)
-    d["test"]["loop_rate_hz"] = fs
-    d["run"]["safety"] = {"watchdog_missed": 10**9}  # measure, do not stop
-    return d
 
 
 class Server:
