@@ -130,12 +130,12 @@ def whatif(name: str, records: Path, mode: str) -> None:
         print(f"  {label:<22}" + "".join(f"{e[0]:+9.2f} dB {e[1]:+6.2f} %" for e in E[k]))
     E0 = E[len(corr)]
     J = (E[len(corr) + 1 :, :, 0] - E0[:, 0]) / STEP  # (3 na, n_modes)
-    width = np.tile(law.hi[0] - law.lo[0], na)
+    width = np.tile(law.hi[0, :3] - law.lo[0, :3], na)
     best = None
     for mu in RIDGES:
         Aug = np.vstack([J.T, np.sqrt(mu) * np.diag(1 / width)])
         d = np.linalg.lstsq(Aug, np.r_[-E0[:, 0], np.zeros(3 * na)], rcond=None)[0]
-        th = np.clip(base + d.reshape(na, 3), law.lo, law.hi)
+        th = np.clip(base + d.reshape(na, 3), law.lo[:, :3], law.hi[:, :3])
         (e,) = errors([theta_correction(th)])
         if best is None or np.max(np.abs(e[:, 0])) < np.max(np.abs(best[1][:, 0])):
             best = (th, e, mu)
@@ -143,6 +143,120 @@ def whatif(name: str, records: Path, mode: str) -> None:
     cells = "".join(f"{x[0]:+9.2f} dB {x[1]:+6.2f} %" for x in e)
     move = np.round(np.max(np.abs(th - base), axis=0), 3)
     print(f"  {'θ for the resonances':<22}{cells}   (ridge {mu:g}; largest move {move})")
+    rows = mode_band_rows(session, record, sl, nperseg, modes, law, fs, errors)
+    for label, (e, note) in rows.items():
+        cells = "".join(f"{x[0]:+9.2f} dB {x[1]:+6.2f} %" for x in e)
+        print(f"  {label:<22}{cells}   {note}")
+    return E[0], rows
+
+
+def mode_band_rows(session, record, sl, nperseg, modes, law, fs, errors) -> dict:
+    """The mode-band structure (:mod:`rths.transfer.mode_bands`) against its bounds.
+
+    Rows, each a correction of every actuator's measured tracking ``Â``:
+
+    - ``all ideal``: ``Â = 1`` everywhere (the prediction's own floor: the reference);
+    - ``ideal in the bands``: ``Â = 1`` within ``± half`` of each resonance the plan
+      predicts, measured elsewhere — the best any per-actuator correction confined to the
+      mode bands can reach;
+    - ``Â(f_k) = 1 per band``: one complex number per band and actuator, ``1/Â(f_k)``,
+      across its band — an ideal gain and phase per band;
+    - ``θ, tracking LS`` and ``θ + bands, tracking LS``: the three coefficients, and the
+      three with a gain and a phase per band, at the minimum of the tracking error's power
+      (:func:`rths.transfer.prefilter.fit_correction`, weighted by each actuator's
+      desired-displacement spectrum on the run's window: the 3-coefficient loop's
+      criterion);
+    - ``θ + bands, loop's LS``: the same structure at the minimum of the adaptive loop's
+      criterion with mode bands (:mod:`rths.rtloop.adaptive`: the broadband error with
+      weight :data:`BROADBAND` beside each band's error through its estimation band-pass,
+      normalised by the band's power), and that inside the law's trust region — what the
+      on-line estimate converges to.
+    """
+    from rths.analysis.drive_response import interpolate_stack
+    from rths.report.run_report import actuator_tracking
+    from rths.rtloop.adaptive import ESTIMATION_WIDTH
+    from rths.signals.spectral import auto_psd
+    from rths.transfer.above_band import tracking_band
+    from rths.transfer.mode_bands import band_coefficients, band_response
+    from rths.transfer.prefilter import correction_basis, fit_correction, prefilter_lowpass
+
+    acts = session.setup.actuators
+    na = len(acts)
+    lp = prefilter_lowpass(law.lowpass_hz, fs)
+    fa, diag = actuator_tracking(record, session.setup, sl, nperseg)
+    xd = np.column_stack([record.channel(f"xd_{a}")[sl] for a in acts])
+    fw, S = auto_psd(xd, fs, nperseg=nperseg)
+    assert np.allclose(fw, fa), "the PSD and the tracking must share their lines"
+    lo, hi = tracking_band(session.system)
+    inside = (fa >= lo) & (fa <= hi) & (fa > 0)
+    # the law's own bands (the resonances the plan predicts) and criterion
+    f_modes = np.array(law.mode_hz)
+    bands = law.bands
+    half, broad = law.settings.band_half_width, law.settings.broadband_share
+
+    def in_bands(f):
+        return np.any(np.abs(f[:, None] / f_modes[None, :] - 1) <= half, axis=1)
+
+    def ideal_bands(f):
+        c = 1 / interpolate_stack(fa, diag, f)
+        return np.where(in_bands(f)[:, None], c, 1.0)
+
+    at_fk = 1 / interpolate_stack(fa, diag, f_modes)  # (n_modes, na)
+
+    def per_band(f):
+        c = np.ones((f.size, na), complex)
+        for k, fk in enumerate(f_modes):
+            c[np.abs(f / fk - 1) <= half] = at_fk[k]
+        return c
+
+    def structure(theta):
+        def c(f):
+            Phi = correction_basis(f, d1=law.d1, lp=lp, bands=bands, fs=fs)
+            return Phi @ theta.T
+
+        return c
+
+    w = S[inside] * law.driven[None, :]  # an actuator the law does not adapt keeps Θ = 1
+    th_full = fit_correction(fa[inside], diag[inside], w, d1=law.d1, lp=lp, bands=bands, fs=fs)
+    th_poly = fit_correction(fa[inside], diag[inside], w, d1=law.d1, lp=lp, bands=bands[:0],
+                             fs=fs)  # fmt: skip
+    th_poly_full = np.zeros_like(th_full)
+    th_poly_full[:, :3] = th_poly
+    # the loop's criterion (rths.rtloop.adaptive): the broadband error with weight
+    # BROADBAND, and each band's error through its estimation band-pass E_k, normalised
+    # by its own power
+    est = band_coefficients(f_modes, fs, ESTIMATION_WIDTH * half)
+    Ek, _ = band_response(est, fa[inside], fs)
+    gain2 = np.abs(Ek) ** 2  # (n_lines, n_bands)
+    power = np.maximum(np.einsum("fk,fi->ki", gain2, w), 1e-300)  # (n_bands, na)
+    w_bands = w * (np.einsum("fk,ki->fi", gain2, 1 / power)
+                   + broad / np.maximum(w.sum(axis=0), 1e-300))  # fmt: skip
+    th_eq = fit_correction(fa[inside], diag[inside], w_bands, d1=law.d1, lp=lp, bands=bands,
+                           fs=fs)  # fmt: skip
+    th_trust = fit_correction(fa[inside], diag[inside], w_bands, d1=law.d1, lp=lp, bands=bands,
+                              fs=fs, bounds=(law.lo, law.hi))  # fmt: skip
+    E = errors([lambda f: 1 / interpolate_stack(fa, diag, f), ideal_bands, per_band,
+                structure(th_poly_full), structure(th_full), structure(th_eq),
+                structure(th_trust)])  # fmt: skip
+    design = np.zeros(th_full.shape[1])
+    design[0] = 1.0
+
+    def moves(th):
+        mv = np.max(np.abs(th - design), axis=0)
+        bm = ", ".join(f"{mv[3 + 2 * k]:.3f} {mv[4 + 2 * k]:.3f}" for k in range(len(f_modes)))
+        return f"(largest move θ {np.round(mv[:3], 3)}; a b per band {bm})"
+
+    poly_move = np.round(np.max(np.abs(th_poly - design[:3]), axis=0), 3)
+    return {
+        "all ideal": (E[0], "(Â = 1: the prediction's floor)"),
+        f"ideal in ±{100 * half:g} % bands": (E[1], "(the best per-actuator correction "
+                                                    "in the mode bands)"),
+        "Â(f_k) = 1 per band": (E[2], "(an ideal gain and phase per band)"),
+        "θ, tracking LS": (E[3], f"(largest move {poly_move})"),
+        "θ + bands, tracking LS": (E[4], moves(th_full)),
+        "θ + bands, loop's LS": (E[5], moves(th_eq)),
+        "… in the trust region": (E[6], moves(th_trust)),
+    }
 
 
 def main() -> None:

@@ -24,8 +24,10 @@ loop at the 1.14 Hz out-of-plane mode — the gate's sampled-loop model says +0.
 do (within 0.25 dB).
 
 Run: ``python benchmarks/bench_adaptive.py [--cases all|generated|drift|NAME,...]
-[--duration 200] [--comp-duration 48] [--iterations 4] [--json FILE]`` (long: each case
-compensates, about 1–4 min, and runs twice).
+[--duration 200] [--comp-duration 48] [--iterations 4] [--json FILE] [--compensators DIR]
+[--fixed-from JSON]`` (long: each case compensates, about 1–4 min, and runs twice;
+``--compensators`` keeps the designs for the next call, ``--fixed-from`` keeps an earlier
+call's fixed runs and runs only the adaptive ones).
 """
 
 from __future__ import annotations
@@ -188,13 +190,24 @@ def worst(res: dict) -> tuple[float, float]:
 
 
 def compare_case(case: Case, *, duration_s: float, comp_duration_s: float, iterations: int,
-                 folder: Path) -> dict:  # fmt: skip
-    """Compensate, run fixed and adaptive, compare: the case's row."""
+                 folder: Path, compensators: Path | None = None,
+                 previous: dict | None = None) -> dict:  # fmt: skip
+    """Compensate, run fixed and adaptive, compare: the case's row. ``compensators``: a
+    folder of designed compensators (``CASE.json``) reused when there and saved when not;
+    ``previous``: an earlier row of the same case whose fixed run is kept (only the adaptive
+    one is run again)."""
     from rths.errors import RthsError
+    from rths.transfer.compensation import Compensator
 
     t0 = time.perf_counter()
+    cached = None if compensators is None else compensators / f"{case.name}.json"
     try:
-        comp = compensate(case, comp_duration_s, iterations)
+        if cached is not None and cached.exists():
+            comp = Compensator.load(cached)
+        else:
+            comp = compensate(case, comp_duration_s, iterations)
+            if cached is not None:
+                comp.save(cached)
     except RthsError as exc:  # no design for this system: nothing to compare
         return {"case": case.name, "compensation_error": exc.one_line(), "adaptive_meets": False,
                 "worst": {k: float("inf") for k in ("fixed_db", "fixed_pct", "adaptive_db",
@@ -202,6 +215,9 @@ def compare_case(case: Case, *, duration_s: float, comp_duration_s: float, itera
     t_comp = time.perf_counter() - t0
     row: dict = {"case": case.name, "compensation_s": t_comp}
     for mode in ("fixed", "adaptive"):
+        if mode == "fixed" and previous is not None and "fixed" in previous:
+            row[mode] = previous["fixed"]
+            continue
         row[mode] = run_case(case, comp, adaptive=mode == "adaptive", duration_s=duration_s,
                              record=folder / f"{case.name}-{mode}.h5")  # fmt: skip
     a_db, a_pct = worst(row["adaptive"])
@@ -263,14 +279,23 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=4)
     ap.add_argument("--folder", type=Path, default=Path("bench_adaptive_out"))
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--compensators", type=Path, default=None,
+                    help="folder of designed compensators, reused when there (CASE.json)")
+    ap.add_argument("--fixed-from", type=Path, default=None,
+                    help="a previous --json whose fixed runs are kept (only adaptive runs)")
     a = ap.parse_args()
     names = {"all": list(CASES), "generated": [c.name for c in GENERATED],
              "drift": [c.name for c in DRIFT]}.get(a.cases, a.cases.split(","))  # fmt: skip
     a.folder.mkdir(parents=True, exist_ok=True)
+    if a.compensators is not None:
+        a.compensators.mkdir(parents=True, exist_ok=True)
+    before = {} if a.fixed_from is None else {r["case"]: r for r in
+                                              json.loads(a.fixed_from.read_text())}  # fmt: skip
     rows = []
     for name in names:
         row = compare_case(CASES[name], duration_s=a.duration, comp_duration_s=a.comp_duration,
-                           iterations=a.iterations, folder=a.folder)  # fmt: skip
+                           iterations=a.iterations, folder=a.folder,
+                           compensators=a.compensators, previous=before.get(name))  # fmt: skip
         print_row(row)
         rows.append(row)
         if a.json:

@@ -10,7 +10,8 @@
     them today's path in the same run: the previous step on the same modes and the dense
     build (an eigendecomposition of the whole model, up to 1 000 states).
 (d) The adaptive step's cost (:mod:`rths.rtloop.adaptive`): the compiled loop step alone
-    (no lab; recorded forces and LVDTs fed in), fixed and adaptive with the adaptation
+    (no lab; recorded forces and LVDTs fed in), fixed and adaptive (with its mode bands,
+    and without them) with the adaptation
     active on every actuator, in one compiled loop each, in the same run; the difference
     per sample and per actuator (target: at most 5 µs per sample per actuator).
 (c) Paced runs of 60 s (linear lab) at 1024 Hz and at 4096 Hz: lateness percentiles and
@@ -398,10 +399,11 @@ def bench_adaptive(n_steps: int = 200_000, repeats: int = 5) -> dict:
     base = tomllib.loads(EXAMPLE.read_text(encoding="utf-8"))
     rows = {}
     rng = np.random.default_rng(1)
-    for mode in ("fixed", "adaptive"):
+    for mode in ("fixed", "adaptive", "adaptive_no_bands"):
         d = json.loads(json.dumps(base))
-        d["compensation"]["adaptive"] = mode == "adaptive"
-        d["compensation"]["adaptation"] = {"min_excitation": 1e-9, "settle_s": 0.0}
+        d["compensation"]["adaptive"] = mode != "fixed"
+        d["compensation"]["adaptation"] = {"min_excitation": 1e-9, "settle_s": 0.0,
+                                           "mode_bands": mode == "adaptive"}  # fmt: skip
         d["run"]["safety"] = {"stuck_s": 1e4, "detector_factor": 1e6, "detector_floor": 1.0}
         s = RTHSSession(config_from_dict(d, "bench"))
         st = s.setup
@@ -418,9 +420,12 @@ def bench_adaptive(n_steps: int = 200_000, repeats: int = 5) -> dict:
             _steps(F, xm, p, S)
             best = min(best, (time.perf_counter() - t0) / n_steps * 1e6)
         rows[mode] = {"step_us": best, "n_act": na, "aborted": int(S.st[1]),
-                      "adapting": int(S.ad.ast[6]) if mode == "adaptive" else 0}  # fmt: skip
+                      "adapting": int(S.ad.ast[6]) if mode != "fixed" else 0,
+                      "n_bands": 0 if st.adaptive is None else st.adaptive.n_bands}  # fmt: skip
     extra = rows["adaptive"]["step_us"] - rows["fixed"]["step_us"]
     rows["adaptive_extra_us_per_actuator"] = extra / rows["fixed"]["n_act"]
+    extra = rows["adaptive_no_bands"]["step_us"] - rows["fixed"]["step_us"]
+    rows["no_bands_extra_us_per_actuator"] = extra / rows["fixed"]["n_act"]
     return rows
 
 
@@ -462,7 +467,9 @@ def main(argv=None) -> None:
                 f"{r['adaptive']['step_us']:.2f} µs per sample ({r['adaptive']['n_act']} "
                 f"actuators; adaptive/fixed {r['adaptive']['step_us'] / r['fixed']['step_us']:.2f}"
                 f"x): {r['adaptive_extra_us_per_actuator']:.2f} µs per sample per actuator "
-                f"(target ≤ 5); aborted {r['fixed']['aborted']}/{r['adaptive']['aborted']}, "
+                f"(target ≤ 5; {r['adaptive']['n_bands']} mode bands; without them "
+                f"{r['no_bands_extra_us_per_actuator']:.2f}); aborted "
+                f"{r['fixed']['aborted']}/{r['adaptive']['aborted']}, "
                 f"updates {r['adaptive']['adapting']}"
             )
         print(f"total {time.perf_counter() - t0:.0f} s")

@@ -39,9 +39,11 @@ def _adaptive_config(kind="6dof", adaptation=None, **kw):
     return config_from_dict(d, "adaptive-test")
 
 
-def _theta(rec, acts):
+def _theta(rec, acts, n_c=3):
+    """The recorded coefficients ``(n_samples, n_act, n_c)``."""
     return np.stack(
-        [np.column_stack([rec.channel(f"theta_{a}_{j}") for j in range(3)]) for a in acts], axis=1
+        [np.column_stack([rec.channel(f"theta_{a}_{j}") for j in range(n_c)]) for a in acts],
+        axis=1,
     )
 
 
@@ -54,31 +56,78 @@ def test_a_loop_that_never_adapts_sends_the_fixed_loops_commands_bit_for_bit(tmp
     assert a.n_samples == b.n_samples > 12 * 1024
     for name in a.channel_names if hasattr(a, "channel_names") else [c.name for c in a.channels]:
         np.testing.assert_array_equal(a.channel(name), b.channel(name), err_msg=name)
-    th = _theta(b, frozen.setup.actuators)
-    np.testing.assert_array_equal(th, np.broadcast_to([1.0, 0.0, 0.0], th.shape))
+    law = frozen.setup.adaptive
+    assert law.n_bands == 4  # the example's four in-plane modes each have their band
+    th = _theta(b, frozen.setup.actuators, law.theta0.shape[1])
+    np.testing.assert_array_equal(th, np.broadcast_to(law.design[0], th.shape))
     assert set(np.unique(b.channel("adapt_status"))) == {0.0, 5.0}
+
+
+def _band_oracle(f_k, half_width, fs, x):
+    """``B_k x`` and ``Q_k x`` of one mode band by scipy: the peak filter of unit gain at
+    ``f_k``, and it turned by +90° there (the first-order all-pass ``(c + z⁻¹)/(1 + c z⁻¹)``
+    with −90° at ``f_k``, negated)."""
+    b, a = scipy.signal.iirpeak(f_k, 1 / (2 * half_width), fs=fs)
+    yb = scipy.signal.lfilter(b, a, x)
+    t = np.tan(np.pi * f_k / fs)
+    c = (t - 1) / (t + 1)
+    return yb, -scipy.signal.lfilter([c, 1.0], [1.0, c], yb)
 
 
 def test_the_pre_filter_in_the_loop_is_its_transfer_function(tmp_path):
     s = RTHSSession(_adaptive_config(adaptation={"settle_s": 1e6}))
     law = s.setup.adaptive
-    theta0 = np.tile([0.9, 0.15, -0.05], (s.setup.n_act, 1))
+    bands = np.ravel([[0.025 * (k + 1) * (-1) ** k, 0.02 * (k + 1)] for k in range(law.n_bands)])
+    theta0 = np.tile(np.r_[0.9, 0.15, -0.05, bands], (s.setup.n_act, 1))
     s.setup.adaptive = dataclasses.replace(law, theta0=theta0)
     res = s.run(tmp_path / "pre.h5", duration_s=6.0)
+    np.testing.assert_array_equal(s.setup.adaptive.theta0, theta0)  # inside the trust region
     rec = read_run(res.record)
     moving = rec.channel("mode") <= 1
+    fs = s.setup.fs
     for a in ("X1", "Z2"):
         xd = rec.channel(f"xd_{a}")
-        num, den = prefilter_tf(theta0[0], law.d1, law.lp)
+        num, den = prefilter_tf(theta0[0, :3], law.d1, law.lp)
         expect = scipy.signal.lfilter(num, den, xd)
+        for k, f_k in enumerate(law.mode_hz):
+            yb, yq = _band_oracle(f_k, law.settings.band_half_width, fs, xd)
+            expect += theta0[0, 3 + 2 * k] * yb + theta0[0, 4 + 2 * k] * yq
         cmd = rec.channel(f"cmd_{a}")  # no compensator, K = 0: u = Θ(z) x_d
         scale = np.max(np.abs(expect))
         assert scale > 1e-5
         np.testing.assert_allclose(cmd[moving], expect[moving], rtol=0, atol=1e-9 * scale)
+    # the state space the gate judges is the same filter
+    ss = s.setup.adaptive.prefilter()
+    f = np.array([0.7, *law.mode_hz, 20.0])
+    H = ss.frequency_response(f)[:, 0, 0]
+    from rths.transfer.prefilter import prefilter_response
+
+    np.testing.assert_allclose(H, prefilter_response(theta0, law.d1, law.lp, f, fs,
+                                                     law.bands)[:, 0], rtol=1e-9)  # fmt: skip
+
+
+def test_a_mode_band_is_a_gain_and_a_phase_at_its_resonance():
+    """At its centre ``B_k = 1`` and ``Q_k = j``: ``1 + a + j b`` there; far from it both
+    vanish (DC) or fall off (20 dB per decade or faster above)."""
+    from rths.transfer.mode_bands import band_coefficients, band_response
+
+    fs = 1024.0
+    f_k = np.array([1.6, 6.2, 13.3])
+    bands = band_coefficients(f_k, fs, 0.08)
+    B, Q = band_response(bands, f_k, fs)
+    np.testing.assert_allclose(np.diag(B), 1.0, atol=1e-12)
+    np.testing.assert_allclose(np.diag(Q), 1j, atol=1e-12)
+    B0, Q0 = band_response(bands, np.array([0.0, 10 * 13.3]), fs)
+    np.testing.assert_allclose(B0[0], 0.0, atol=1e-12)
+    np.testing.assert_allclose(Q0[0], 0.0, atol=1e-12)
+    assert np.all(np.abs(B0[1]) < 0.1) and np.all(np.abs(Q0[1]) < 0.1)
+    # half power at ±8 % (the analogue design's, bilinear: within a few per mille)
+    Bh, _ = band_response(bands[1:2], f_k[1] * np.array([1 / 1.08, 1.08]), fs)
+    np.testing.assert_allclose(np.abs(Bh[:, 0]) ** 2, 0.5, atol=0.03)
 
 
 def test_the_gate_judges_the_worst_corner_of_the_trust_region():
-    wide = {"trust_below": [0.9, 0.6, 0.3], "trust_above": [0.9, 0.6, 0.3]}
+    wide = {"trust_below": [0.9, 0.6, 0.3], "trust_above": [0.9, 0.6, 0.3], "mode_bands": False}
     s = RTHSSession(_adaptive_config(adaptation=wide, wn_hz=60.0))
     fixed = RTHSSession(linear_config("6dof", safety=SAFETY, wn_hz=60.0))
     g_fixed, g_adapt = fixed.gate(), s.gate()
@@ -108,8 +157,9 @@ def test_the_gate_narrows_a_trust_region_whose_corners_it_would_refuse():
 
     def session(w):
         cfg = _adaptive_config(
-            "uniaxial", wn_hz=60.0, adaptation={"trust_below": list(w), "trust_above": list(w)}
-        )
+            "uniaxial", wn_hz=60.0,
+            adaptation={"trust_below": list(w), "trust_above": list(w), "mode_bands": False},
+        )  # fmt: skip
         return RTHSSession(cfg)
 
     s = session(widths)
@@ -223,9 +273,11 @@ def test_rths_run_adaptive_json_reports_the_final_coefficients(tmp_path):
     doc = json.loads(res.stdout[res.stdout.index("{") :])
     coef = doc["adaptive"]["coefficients"]["X1"]
     rec = read_run(out / "run.h5")
-    final = [rec.channel(f"theta_X1_{j}")[-1] for j in range(3)]
+    n_c = len(coef["final"])
+    assert n_c == 3 + 2 * len(doc["adaptive"]["mode_hz"]) > 3
+    final = [rec.channel(f"theta_X1_{j}")[-1] for j in range(n_c)]
     np.testing.assert_allclose(coef["final"], final)
-    np.testing.assert_allclose(coef["moved"], np.subtract(final, [1.0, 0.0, 0.0]))
+    np.testing.assert_allclose(coef["moved"], np.subtract(final, np.eye(n_c)[0]))
     assert coef["moved"][1] > 0.01  # the 200 Hz table lags: the lead moved
     assert "resonances" in doc and "adaptive" in json.loads((out / "summary.json").read_text())
 
@@ -255,12 +307,13 @@ def test_a_wrong_initial_compensator_freezes_reverts_and_ends_safely(tmp_path):
     assert kinds.index("adapt_start") < kinds.index("adapt_revert") < kinds.index("abort")
     t_rev = next(e["time_s"] for e in rec.events if e["kind"] == "adapt_revert")
     k_rev = round(t_rev * fs)
-    th = _theta(rec, names)
-    assert np.max(np.abs(th[k_rev - 1] - [1.0, 0.0, 0.0])) > 1e-3  # it had moved
+    design = s.setup.adaptive.design[0]
+    th = _theta(rec, names, design.size)
+    assert np.max(np.abs(th[k_rev - 1] - design)) > 1e-3  # it had moved
     status = rec.channel("adapt_status")
     k_abort = round(res.outcome.abort_time_s * fs)
     # back to the start by a first-order move (time constant REVERT_S), not a jump
-    dist = np.max(np.abs(th[k_rev:k_abort] - [1.0, 0.0, 0.0]), axis=(1, 2))  # from the revert
+    dist = np.max(np.abs(th[k_rev:k_abort] - design), axis=(1, 2))  # from the revert
     assert np.all(np.diff(dist) <= 0)
     n = np.arange(dist.size)
     bound = dist[0] * np.exp(-np.maximum(n - 1, 0) / (REVERT_S * fs)) * (1 + 1e-6) + 1e-15
@@ -305,3 +358,85 @@ def test_a_revert_moves_the_coefficients_to_the_last_safe_set_without_a_jump():
     np.testing.assert_allclose(
         ad.theta - safe, (before - safe) * (1 - a.revert_follow) ** 307, atol=1e-15
     )
+
+
+def test_the_gate_judges_a_finite_set_of_worst_case_corners_with_mode_bands():
+    """With n mode bands: the polynomial's 8 corners alone and with every band at the same
+    one of its 4 corners, and each band alone at its 4: 40 + 4 n corners of the box, all
+    distinct, the polynomial's 8 among them (the 3-coefficient box's corners are its 8)."""
+    from rths.transfer.prefilter import design_coefficients, trust_region, trust_region_corners
+
+    n_b = 4
+    design = np.tile(design_coefficients(n_b), (2, 1))
+    widths_lo = np.r_[0.25, 0.2, 0.1, np.tile([0.15, 0.1], n_b)]
+    widths_hi = np.r_[0.25, 0.4, 0.1, np.tile([0.15, 0.1], n_b)]
+    lo, hi = trust_region(design, widths_lo, widths_hi)
+    corners = trust_region_corners(lo, hi)
+    assert len(corners) == 40 + 4 * n_b
+    rows = {tuple(np.round(c[0], 12)) for c in corners}
+    assert len(rows) == len(corners)
+    for c in corners:
+        assert np.all(c >= lo - 1e-15) and np.all(c <= hi + 1e-15)
+        np.testing.assert_array_equal(c[0], c[1])  # every actuator at the same corner
+        on_edge = np.isclose(c, lo) | np.isclose(c, hi) | np.isclose(c, design)
+        assert on_edge.all()
+    poly = trust_region_corners(lo[:, :3], hi[:, :3])
+    assert len(poly) == 8
+    for p in poly:
+        assert any(np.allclose(c[:, :3], p) and np.allclose(c[:, 3:], 0) for c in corners)
+
+
+def test_the_fit_recovers_a_correction_the_structure_can_make_exactly():
+    """A tracking that is exactly the inverse of a pre-filter of the structure,
+    ``Â = 1/Θ*``: the weighted least squares returns ``Θ*`` (any positive weight), and a
+    pure band error ``Â = (1 + g) e^{jφ}`` near one resonance is undone there."""
+    from rths.transfer.mode_bands import band_coefficients
+    from rths.transfer.prefilter import correction_basis, fit_correction, prefilter_lowpass
+
+    fs, d1 = 1024.0, 1024.0 / (2 * np.pi * 10.0)
+    lp = prefilter_lowpass(40.0, fs)
+    f_k = [1.7, 5.4, 7.1, 13.3]
+    bands = band_coefficients(f_k, fs, 0.08)
+    f = np.linspace(0.5, 20.0, 600)
+    truth = np.array([[0.97, 0.03, -0.02, 0.05, -0.04, 0.02, 0.06, -0.03, 0.01, 0.04, 0.07]])
+    Phi = correction_basis(f, d1=d1, lp=lp, bands=bands, fs=fs)
+    A = 1 / (Phi @ truth.T)
+    w = np.abs(np.sin(f))[:, None] + 0.1
+    th = fit_correction(f, A, w, d1=d1, lp=lp, bands=bands, fs=fs, ridge=0.0)
+    np.testing.assert_allclose(th, truth, atol=1e-9)
+    # bounded: the same answer when it lies inside the bounds
+    th_b = fit_correction(f, A, w, d1=d1, lp=lp, bands=bands, fs=fs, ridge=0.0,
+                          bounds=(truth - 0.1, truth + 0.1))  # fmt: skip
+    np.testing.assert_allclose(th_b, truth, atol=1e-7)
+
+
+def test_the_mode_bands_converge_to_the_analytic_correction_of_a_known_table(tmp_path):
+    """A 300 Hz linear table with a known ripple at the uniaxial test's second resonance
+    ``f₂`` (a pole pair over a zero pair, ζ 0.22 over 0.2: −0.8 dB, ±2.6° around it) that no
+    broadband coefficient can undo: after 90 s the adapted ``A Θ`` at ``f₂`` is 1 to a fifth
+    of the table's own error there, ``Θ(f₂) → 1/A(f₂)`` (``A`` the analytic actuator with the
+    I/O delay and the hold's half sample), and no other band is made worse."""
+    from rths.transfer.prefilter import prefilter_response
+
+    d = linear_dict("uniaxial", safety=SAFETY)
+    d.setdefault("compensation", {})["adaptive"] = True
+    probe = RTHSSession(config_from_dict(d, "probe")).setup.adaptive
+    f2 = probe.mode_hz[1]
+    wn, w1 = 2 * np.pi * 300.0, 2 * np.pi * f2
+    num = np.polymul([wn**2], [1.0, 2 * 0.2 * w1, w1**2])
+    den = np.polymul([1.0, 1.4 * wn, wn**2], [1.0, 2 * 0.22 * w1, w1**2])
+    d["lab"]["linear"]["X1"] = {"num": num.tolist(), "den": den.tolist(), "delay": 0.0}
+    s = RTHSSession(config_from_dict(d, "ripple"))
+    res = s.run(tmp_path / "bands.h5", duration_s=90.0)
+    assert not res.outcome.aborted
+    law = s.setup.adaptive  # as the gate left it
+    rec = read_run(res.record)
+    fs = s.setup.fs
+    th = _theta(rec, ["X1"], law.theta0.shape[1])[res.n_end - 1]
+    f = np.array(law.mode_hz)
+    sj = 2j * np.pi * f
+    act = np.polyval(num, sj) / np.polyval(den, sj) * np.exp(-sj * (s.backend.io_delay + 0.5) / fs)
+    theta = prefilter_response(th, law.d1, law.lp, f, fs, law.bands)[:, 0]
+    before, after = np.abs(act - 1), np.abs(act * theta - 1)
+    assert before[1] > 0.05 and after[1] < 0.2 * before[1], (before, after)
+    assert np.all(after <= np.maximum(before, 0.01)), (before, after)

@@ -62,10 +62,13 @@ def adaptive_line(adapt: dict) -> str:
     the trust region, and the reverts."""
     moved = [c["moved_of_trust"] for c in adapt["coefficients"].values()]
     top = [max(abs(m[j]) for m in moved) for j in range(3)] if moved else [0.0] * 3
+    bands = max((abs(v) for m in moved for v in m[3:]), default=None)
     return (
         "  adaptive: coefficients moved ≤ "
         + " / ".join(f"{100 * v:.0f} %" for v in top)
-        + f" of the trust region (gain / lead / curvature); {adapt['reverts']} revert(s)"
+        + " of the trust region (gain / lead / curvature"
+        + ("" if bands is None else f"; mode bands ≤ {100 * bands:.0f} %")
+        + f"); {adapt['reverts']} revert(s)"
     )
 
 

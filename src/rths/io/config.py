@@ -474,10 +474,11 @@ class AnalysisConfig(StrictModel):
 
 class AdaptationConfig(StrictModel):
     """The adaptive feedforward of ``[compensation] adaptive = true``
-    (:mod:`rths.rtloop.adaptive`): per actuator ``w = θ₀ x_d + θ₁ D₁x_d + θ₂ D₂x_d`` ahead
-    of the designed compensator, ``θ`` estimated on line by recursive least squares of the
-    compensator's input on the measured displacement (ATS-type), starting at the design
-    ``[1, 0, 0]``.
+    (:mod:`rths.rtloop.adaptive`): per actuator ``u = θ₀ v + θ₁ D₁L v + θ₂ D₂L v`` on the
+    designed compensator's output ``v``, plus a gain ``a_k`` and a phase lead ``b_k`` per
+    band around each resonance the plan predicts (``mode_bands``), estimated on line by
+    recursive least squares of the tracking error, starting at the design (``θ = [1, 0,
+    0]``, bands 0).
     """
 
     memory_s: float = Field(
@@ -493,8 +494,12 @@ class AdaptationConfig(StrictModel):
         default=None, gt=0, description="Estimation low-pass (Hz); default twice the band top."
     )
     trust_below: tuple[float, float, float] = Field(
-        default=(0.25, 0.05, 0.1),
-        description="Trust region: how far gain, lead and curvature may fall below the design.",
+        default=(0.25, 0.2, 0.1),
+        description=(
+            "Trust region: how far gain, lead and curvature may fall below the design (a lead "
+            "of −0.2: a compensator that over-leads at the top of the band, which the mode "
+            "bands' estimate otherwise meets with the polynomial at its bound)."
+        ),
     )
     trust_above: tuple[float, float, float] = Field(
         default=(0.25, 0.4, 0.1),
@@ -529,12 +534,44 @@ class AdaptationConfig(StrictModel):
     check_s: float = Field(default=1.0, gt=0, description="Checkpoint interval (s).")
     hold_s: float = Field(default=5.0, ge=0, description="Frozen this long after a revert (s).")
     max_reverts: int = Field(default=3, ge=1, description="Frozen for good after this many.")
+    mode_bands: bool = Field(
+        default=True,
+        description="A gain and a phase per band around each predicted resonance.",
+    )
+    band_half_width: float = Field(
+        default=0.08,
+        gt=0,
+        lt=0.5,
+        description=(
+            "Half-power half width of the mode bands, relative to the resonance (the RTHS "
+            "resonance, shifted by the tracking, must fall inside)."
+        ),
+    )
+    band_trust: tuple[float, float, float] = Field(
+        default=(0.25, 0.1, 0.25),
+        description=(
+            "Trust region of each band: ± gain (1 = 100 %), the lag and the lead its phase "
+            "may take (rad; lag destabilises, and the gate judges the lag corners)."
+        ),
+    )
+    band_rate_per_s: tuple[float, float] = Field(
+        default=(0.05, 0.05), description="Largest change of a band's gain and phase per second."
+    )
+    broadband_share: float = Field(
+        default=0.1,
+        gt=0,
+        description=(
+            "Weight of the broadband tracking error in the estimator's criterion, beside each "
+            "mode band's (each normalised by its power)."
+        ),
+    )
 
     @model_validator(mode="after")
     def _positive_tuples(self):
-        for name in ("trust_below", "trust_above", "rate_per_s"):
+        for name in ("trust_below", "trust_above", "rate_per_s", "band_trust", "band_rate_per_s"):
             if any(not (v > 0 and math.isfinite(v)) for v in getattr(self, name)):
-                raise ValueError(f"{name} must be three positive numbers")
+                n = len(getattr(self, name))
+                raise ValueError(f"{name} must be {('two', 'three')[n - 2]} positive numbers")
         return self
 
 

@@ -359,10 +359,11 @@ def adaptive_summary(record: RunRecord, setup: LoopSetup) -> dict:
     from rths.rtloop.adaptive import coefficient_summary
 
     acts = setup.actuators
+    n_c = setup.adaptive.theta0.shape[1]
     th = np.stack(
-        [np.column_stack([record.channel(f"theta_{a}_{j}") for j in range(3)]) for a in acts],
+        [np.column_stack([record.channel(f"theta_{a}_{j}") for j in range(n_c)]) for a in acts],
         axis=1,
-    )  # (n_samples, n_act, 3)
+    )  # (n_samples, n_act, 3 + 2 n_bands)
     events = [e for e in record.events if e["kind"].startswith("adapt")]
     status = record.channel("adapt_status")
     law = setup.adaptive
@@ -372,6 +373,7 @@ def adaptive_summary(record: RunRecord, setup: LoopSetup) -> dict:
         "reverts": sum(e["kind"] == "adapt_revert" for e in events),
         "adapting_fraction": float(np.mean(status == 1)) if status.size else 0.0,
         "reference_hz": law.reference_hz,
+        "mode_hz": list(law.mode_hz),
         "lowpass_hz": law.lowpass_hz,
         "trust_lo": law.lo[0].tolist(),
         "trust_hi": law.hi[0].tolist(),

@@ -1,8 +1,13 @@
 """Adaptive feedforward in the loop: the law's arrays, its trust region, its record.
 
 Per actuator the compiled step (:func:`rths.rtloop.kernel.loop_step`, step 5 and 8) sends
-``u = Θ(v) + K (x_d − x_m)``, ``Θ(v) = θ₀ v + θ₁ D₁L v + θ₂ D₂L v`` on the designed
-compensator's output ``v = C x_d`` (:mod:`rths.transfer.prefilter`: the designed
+``u = Θ(v) + K (x_d − x_m)``, ``Θ(v) = θ₀ v + θ₁ D₁L v + θ₂ D₂L v + Σ_k (a_k B_k v + b_k
+Q_k v)`` on the designed compensator's output ``v = C x_d`` — the broadband polynomial and,
+per resonance the plan predicts (the full-system reference's in-plane modes, known before
+the run), a gain ``a_k`` and a phase lead ``b_k`` of a band ``± band_half_width`` around
+it (:mod:`rths.transfer.mode_bands`: three broadband coefficients cannot set a lightly
+damped test's tracking right at four resonances at once; ``benchmarks/adaptive_whatif.py``
+shows what each structure reaches) (:mod:`rths.transfer.prefilter`: the designed
 compensator is ``θ = [1, 0, 0]``; after ``C`` a change of ``θ`` does not meet ``C``'s
 high-frequency gain — ahead of it, as first built, every kink of ``θ`` reached the valves
 amplified some 10⁴ times and tripped the velocity limit) and estimates ``θ`` on line:
@@ -18,14 +23,25 @@ amplified some 10⁴ times and tripped the velocity limit) and estimates ``θ`` 
   the RTHS loop, where the specimen's reaction on the table reaches ``x_d`` through the
   force sensors and the numerical model (a closed-loop identification; measured here: it
   took the lead out of the vertical actuators and drove the loop into a limit cycle in
-  80 s). The estimate starts at the design with a prior worth ``prior_s`` seconds of data;
-  forgetting pauses while the covariance is large; it stays inside the trust region.
+  80 s). With mode bands ``ψ`` gains ``L·[B_k L x_d, Q_k L x_d]`` and every sample makes
+  ``1 + n_bands`` measurements of the one estimate: the broadband error (weight
+  ``broadband_share``) and, per band, the error and the regressors through the band's
+  estimation band-pass ``E_k`` (half the band's width, :data:`ESTIMATION_WIDTH`: the
+  error at the resonance itself), weighted by 1 / the band's power (an EWMA of ``(E_k L
+  x_d)²``, at least :data:`BAND_POWER_MIN`): every resonance counts alike, whatever its
+  share of the motion. The error of each measurement is the a-priori one of the
+  estimate, ``e − ψᵀ(θ̂ − θ)`` (``e`` is the applied coefficients'). The estimate starts
+  at the design with a prior worth ``prior_s`` seconds of data; forgetting pauses while
+  the covariance is large; it stays inside the trust region.
 - **Applied.** ``θ`` follows the estimate through a first-order lag (``follow_s``: the
   estimate's sample-to-sample jitter would otherwise reach the command through the
   compensator's high-frequency gain) at most ``rate_per_s`` per second per coefficient,
-  clipped to the trust region ``θ_design − trust_below ≤ θ ≤ θ_design + trust_above``
-  (the pre-run gate checks the loop at its corners and narrows a region whose corners it
-  would refuse, :func:`rths.rtloop.gate.stability_gate`).
+  clipped to the trust region ``θ_design − trust_below ≤ θ ≤ θ_design + trust_above``,
+  each band's gain within ``± band_trust[0]``, its phase from ``−band_trust[1]`` (lag) to
+  ``+band_trust[2]`` (lead) (the pre-run gate checks the loop at
+  a finite set of its worst-case corners, :func:`rths.transfer.prefilter.
+  trust_region_corners`, and narrows a region whose corners it would refuse,
+  :func:`rths.rtloop.gate.stability_gate`).
 - **Frozen** for an actuator the test hardly moves (predicted RMS under 1 % of the
   largest), during the ramp-up and ``settle_s`` after it, while an actuator's ``x_d`` RMS
   (EWMA, time constant ``memory_s / 10``) is below ``min_excitation`` × its predicted RMS —
@@ -45,8 +61,8 @@ amplified some 10⁴ times and tripped the velocity limit) and estimates ``θ`` 
   their adaptation for the rest of the run, drift-all 1.86 dB at the in-phase rocking in
   ``tests/rtloop/test_adaptive_comparison.py``.)
 
-The coefficients and the status are recorded per sample (``theta_<act>_<j>``,
-``adapt_status``, :func:`adaptive_channels`).
+The coefficients and the status are recorded per sample (``theta_<act>_<j>``, ``j < 3 +
+2 n_bands``, ``adapt_status``, :func:`adaptive_channels`).
 """
 
 from __future__ import annotations
@@ -58,8 +74,9 @@ import numpy as np
 
 from rths.io.config import AdaptationConfig
 from rths.rtloop.kernel import ADAPT_EVENTS, ADAPT_STATUS, Adaptive, AdaptiveState, Schedule
+from rths.transfer.mode_bands import band_coefficients, estimation_bands
 from rths.transfer.prefilter import (
-    DESIGN_COEFFICIENTS,
+    design_coefficients,
     prefilter_lowpass,
     prefilter_state_space,
     trust_region,
@@ -75,18 +92,24 @@ __all__ = [
     "adaptive_channels",
     "adaptive_events",
     "build_adaptive_law",
+    "coefficient_names",
     "coefficient_summary",
 ]
 
 
 #: time constant (s) of the applied coefficients' move to a reverted set
 REVERT_S = 0.1
+#: the estimation band-passes' half width, × the mode bands' (:mod:`rths.transfer.mode_bands`)
+ESTIMATION_WIDTH = 0.5
+#: smallest power of a mode band the estimator normalises by (× the predicted mean square:
+#: a band under 1 % of the predicted RMS is not amplified further)
+BAND_POWER_MIN = 1e-4
 
 
 @dataclass(frozen=True)
 class AdaptiveLaw:
     """The adaptive feedforward of one loop (SI; per actuator rows, coefficients in
-    columns ``[θ₀, θ₁, θ₂]``)."""
+    columns ``[θ₀, θ₁, θ₂, a₁, b₁, …, a_n, b_n]``; ``mode_hz`` the bands' centres, Hz)."""
 
     settings: AdaptationConfig
     fs: float
@@ -97,11 +120,28 @@ class AdaptiveLaw:
     hi: np.ndarray
     predicted_rms: np.ndarray
     guard_rms: np.ndarray
+    mode_hz: tuple[float, ...] = ()
 
     @property
     def d1(self) -> float:
         """``fs/ω_r``: the difference scale."""
         return self.fs / (2 * np.pi * self.reference_hz)
+
+    @property
+    def n_bands(self) -> int:
+        """Mode bands per actuator."""
+        return len(self.mode_hz)
+
+    @property
+    def design(self) -> np.ndarray:
+        """The designed compensator's coefficients, ``(n_act, 3 + 2 n_bands)``."""
+        return np.tile(design_coefficients(self.n_bands), (self.theta0.shape[0], 1))
+
+    @property
+    def bands(self) -> np.ndarray:
+        """The mode bands' filters, ``(n_bands, 5)`` (:func:`rths.transfer.mode_bands.
+        band_coefficients`)."""
+        return band_coefficients(self.mode_hz, self.fs, self.settings.band_half_width)
 
     @property
     def driven(self) -> np.ndarray:
@@ -111,13 +151,14 @@ class AdaptiveLaw:
     def narrowed(self, factor: float) -> AdaptiveLaw:
         """The same law with the trust region narrowed by ``factor`` (0 < factor ≤ 1)
         about the design."""
-        design = np.tile(DESIGN_COEFFICIENTS, (self.theta0.shape[0], 1))
+        design = self.design
         lo = design - factor * (design - self.lo)
         hi = design + factor * (self.hi - design)
         return replace(self, lo=lo, hi=hi, theta0=np.clip(self.theta0, lo, hi))
 
     def corners(self) -> list[np.ndarray]:
-        """The trust region's corners (:func:`rths.transfer.prefilter.trust_region_corners`)."""
+        """The trust region's corners the gate judges
+        (:func:`rths.transfer.prefilter.trust_region_corners`)."""
         return trust_region_corners(self.lo, self.hi)
 
     @property
@@ -128,23 +169,29 @@ class AdaptiveLaw:
     def prefilter(self, theta=None):
         """``Θ(z)`` as a discrete state space (m → m) at ``theta`` (default the start)."""
         th = self.theta0 if theta is None else theta
-        return prefilter_state_space(th, self.d1, self.lp, self.fs)
+        return prefilter_state_space(th, self.d1, self.lp, self.fs, self.bands)
 
     def params(self, schedule: Schedule) -> Adaptive:
         """The kernel's bundle for a run with ``schedule``."""
         s, fs = self.settings, self.fs
         lp = self.lp
         ref = np.maximum(self.predicted_rms, 1e-9)
+        n_c = self.theta0.shape[1]
+        bands = self.bands
+        out_bands = np.zeros((bands.shape[0], 6))  # [b0, b1 = 0, b2, a1, a2, c]
+        out_bands[:, [0, 2, 3, 4, 5]] = bands
+        est = estimation_bands(self.mode_hz, fs, ESTIMATION_WIDTH * s.band_half_width)
+        rate = np.concatenate([s.rate_per_s, np.tile(s.band_rate_per_s, self.n_bands)])
         return Adaptive(
             on=1,
             theta0=np.ascontiguousarray(self.theta0, dtype=float),
             lo=np.ascontiguousarray(self.lo, dtype=float),
             hi=np.ascontiguousarray(self.hi, dtype=float),
-            rate=np.asarray(s.rate_per_s, dtype=float) / fs,
+            rate=np.ascontiguousarray(rate, dtype=float) / fs,
             follow=float(1.0 - np.exp(-1.0 / (s.follow_s * fs))),
             lam=float(1.0 - 1.0 / (s.memory_s * fs)),
             p0=float(1.0 / (s.prior_s * fs)),
-            p_max=float(3.0 / (s.prior_s * fs)),
+            p_max=float(n_c / (s.prior_s * fs)),
             d1=float(self.d1),
             lp=np.ascontiguousarray(lp),
             scale=np.ascontiguousarray(1.0 / ref),
@@ -160,6 +207,10 @@ class AdaptiveLaw:
             n_hold=round(s.hold_s * fs),
             max_reverts=int(s.max_reverts),
             revert_follow=float(1.0 - np.exp(-1.0 / (REVERT_S * fs))),
+            bands=np.ascontiguousarray(out_bands),
+            ebands=np.ascontiguousarray(est),
+            w_broad=float(s.broadband_share),
+            pw_min=BAND_POWER_MIN,
         )
 
 
@@ -171,33 +222,52 @@ def build_adaptive_law(
     predicted_rms: np.ndarray,
     detector_limit: float | np.ndarray,
     theta0: np.ndarray | None = None,
+    mode_hz: Sequence[float] = (),
 ) -> AdaptiveLaw:
     """The adaptive law of a loop at ``fs`` tracking ``band_hz`` (its top sets the default
     reference and low-pass frequencies), with the actuators' predicted RMS and the
-    instability detector's limits (m); ``theta0`` (n_act, 3) a start other than the design
-    (for tests of the guard)."""
+    instability detector's limits (m); ``mode_hz`` the resonances the plan predicts (Hz:
+    the mode bands' centres, with ``settings.mode_bands``; those whose band would leave the
+    tracking band are left out); ``theta0`` (n_act, 3 + 2 n_bands) a start other than the
+    design (for tests of the guard)."""
     pred = np.asarray(predicted_rms, dtype=float).ravel()
     na = pred.size
     top = float(band_hz[1])
     ref_hz = settings.reference_hz or 0.5 * top
     lp_hz = settings.lowpass_hz or 2.0 * top
     prefilter_lowpass(lp_hz, fs)  # refuses a cutoff the loop rate cannot hold
-    design = np.tile(DESIGN_COEFFICIENTS, (na, 1))
-    lo, hi = trust_region(design, settings.trust_below, settings.trust_above)
-    th0 = design if theta0 is None else np.array(theta0, dtype=float).reshape(na, 3)
+    w = settings.band_half_width
+    modes = tuple(sorted(float(f) for f in mode_hz if 0 < f and f * (1 + w) <= top)) \
+        if settings.mode_bands else ()  # fmt: skip
+    band_coefficients(modes, fs, w)  # refuses bands the loop rate cannot hold
+    n_b = len(modes)
+    design = np.tile(design_coefficients(n_b), (na, 1))
+    tg, lag, lead = settings.band_trust
+    below = np.concatenate([settings.trust_below, np.tile([tg, lag], n_b)])
+    above = np.concatenate([settings.trust_above, np.tile([tg, lead], n_b)])
+    lo, hi = trust_region(design, below, above)
+    th0 = design if theta0 is None else np.array(theta0, dtype=float).reshape(na, 3 + 2 * n_b)
     guard = settings.guard_fraction * np.asarray(detector_limit, dtype=float).ravel()
     return AdaptiveLaw(settings, float(fs), float(ref_hz), float(lp_hz), th0, lo, hi, pred,
-                       guard)  # fmt: skip
+                       guard, modes)  # fmt: skip
 
 
-def adaptive_channels(actuators: Sequence[str]) -> list[tuple[str, str, str]]:
+def coefficient_names(n_bands: int) -> list[str]:
+    """What each coefficient of a law with ``n_bands`` mode bands is."""
+    names = ["gain", "lead (difference scale fs/ω_r)", "curvature (scale (fs/ω_r)²)"]
+    for k in range(n_bands):
+        names += [f"mode band {k + 1}: gain", f"mode band {k + 1}: phase lead (rad)"]
+    return names
+
+
+def adaptive_channels(actuators: Sequence[str], n_bands: int = 0) -> list[tuple[str, str, str]]:
     """(name, unit, description) of the adaptive loop's extra record columns, in the
-    kernel's order (after the lateness)."""
-    what = ("gain", "lead (difference scale fs/ω_r)", "curvature (scale (fs/ω_r)²)")
+    kernel's order (after the lateness): ``theta_<act>_<j>`` for ``j < 3 + 2 n_bands``."""
+    what = coefficient_names(n_bands)
     ch = [
         (f"theta_{a}_{j}", "", f"adaptive coefficient θ{j}: {what[j]}")
         for a in actuators
-        for j in range(3)
+        for j in range(len(what))
     ]
     status = ", ".join(f"{k} {v}" for k, v in ADAPT_STATUS.items())
     ch.append(("adapt_status", "", status))
@@ -233,7 +303,7 @@ def adaptive_events(
 
 def coefficient_summary(law: AdaptiveLaw, theta: np.ndarray, actuators: Sequence[str]) -> dict:
     """Final coefficients and how far they moved from the start, per actuator; ``theta``
-    the recorded coefficients ``(n_samples, n_act, 3)`` of the run."""
+    the recorded coefficients ``(n_samples, n_act, 3 + 2 n_bands)`` of the run."""
     th = np.asarray(theta, dtype=float)
     out = {}
     for i, a in enumerate(actuators):

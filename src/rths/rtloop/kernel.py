@@ -13,9 +13,11 @@ Per sample ``k`` (:func:`loop_step`), on preallocated arrays only:
    virtual sensors;
 4. platen pose ``q = G_q y[:r]``, actuator displacements ``x_d = ρ J q`` (``ρ`` the ramp);
 5. compensation ``u = C w + K (x_d − x_m)`` (``C`` a discrete state-space model) with
-   ``w = x_d`` (fixed) or, adaptive, ``w = θ₀ x_d + θ₁ D₁x_d + θ₂ D₂x_d`` per actuator
-   (``D₁``, ``D₂`` backward differences scaled by a reference frequency) whose
-   coefficients ``θ`` are estimated on line (:mod:`rths.rtloop.adaptive`);
+   ``w = x_d`` (fixed) or, adaptive, ``u = Θ(C x_d) + K (x_d − x_m)``, ``Θ(v) = θ₀ v +
+   θ₁ D₁L v + θ₂ D₂L v + Σ_k (a_k B_k v + b_k Q_k v)`` per actuator (``D₁``, ``D₂``
+   backward differences scaled by a reference frequency, ``B_k``/``Q_k`` a band and its
+   quadrature around each predicted resonance) whose coefficients are estimated on line
+   (:mod:`rths.rtloop.adaptive`);
 6. command checks: stroke (the command is clamped and the test aborted), velocity;
 7. instability detector: per actuator an exponentially weighted mean square of ``x_d``
    (time constant ``τ``) against a limit set from the linear (TPHS) prediction.
@@ -53,8 +55,9 @@ pose in m and rad, ground forces in N, accelerations in m/s²)
     ``D = I``, ``K = 0``.
 ``p.adapt`` — :class:`Adaptive`, the adaptive feedforward (``on = 0``: the fixed loop, all
     arrays with zero rows; the fixed branch of the step is the same code as without it)
-    ``on`` (int64); ``theta0`` (na, 3) designed coefficients ``[1, 0, 0]`` (or a given
-    start); ``lo``, ``hi`` (na, 3) the trust region; ``rate`` (3,) largest change of an
+    ``on`` (int64); ``theta0`` (na, n_c) designed coefficients ``[1, 0, 0, 0, …]`` (or a
+    given start; ``n_c = 3 + 2 nb``, ``nb`` mode bands); ``lo``, ``hi`` (na, n_c) the trust
+    region; ``rate`` (n_c,) largest change of an
     applied coefficient per sample; ``follow`` the factor of the applied coefficients'
     first-order follow of the estimate per sample; ``lam`` forgetting factor; ``p0``
     initial covariance (scaled units: a prior worth ``1/p0`` samples); ``p_max``
@@ -68,7 +71,11 @@ pose in m and rad, ground forces in N, accelerations in m/s²)
     checkpoints that reverts; ``n_start`` first sample adapted; ``n_check`` checkpoint
     interval; ``n_hold`` samples frozen after a revert; ``max_reverts`` reverts after
     which it stays frozen (all int64 but the factors); ``revert_follow`` the factor per
-    sample of the applied coefficients' first-order move to the reverted set.
+    sample of the applied coefficients' first-order move to the reverted set; ``bands``
+    (nb, 6) the mode bands ``[b0, b1 = 0, b2, a1, a2, c]`` (band-pass biquad, all-pass
+    coefficient, :mod:`rths.transfer.mode_bands`); ``ebands`` (nb, 5) the estimation
+    band-passes (biquads); ``w_broad`` weight of the broadband error beside the bands'
+    (1 without bands); ``pw_min`` smallest band power normalised by (scaled units).
 ``p.kin`` — :class:`Kinematics`
     ``Tw`` (r, nf) forces (N) → wrench at the interface reference; ``Gq`` (6, r) interface
     pose → platen-origin pose (m, rad); ``J`` (na, 6) platen pose → actuator
@@ -98,17 +105,24 @@ pose in m and rad, ground forces in N, accelerations in m/s²)
     down from; ``ramp`` (1,) the ramp factor returned by the last step; ``ad``
     (:class:`AdaptiveState`).
 ``s.ad`` — :class:`AdaptiveState` (na rows, zero for the fixed loop)
-    ``theta`` (na, 3) applied coefficients; ``est`` (na, 3) the least-squares estimate;
-    ``P`` (na, 3, 3) its covariance; ``safe``, ``cand`` (na, 3) the last safe set and the
+    ``theta`` (na, n_c) applied coefficients; ``est`` (na, n_c) the least-squares
+    estimate; ``P`` (na, n_c, n_c) its covariance; ``safe``, ``cand`` (na, n_c) the last
+    safe set and the
     candidate of the last checkpoint; ``hd`` (na, 3) ``L v`` now and the two before;
     ``zd``, ``zw``, ``zx``, ``zx2`` (na, 2) low-pass states of ``v``, ``x_d``, ``x_m`` and
     ``L x_d``; ``xf`` (na,) ``L x_m``; ``hx`` (na, 3) ``L² x_d`` now
     and the two before; ``w`` (na,) ``v = C x_d``; ``w`` (na,) the compensator's input; ``ex`` (na,)
     excitation EWMA of ``x_d²``; ``genv``, ``genv_chk`` (na,) guard EWMA of ``x_d²`` and
     its value at the last checkpoint (m²); ``ast`` (8,) int64 ``[status, reverts, hold
-    until, events, events logged, trust-boundary bits, updates, 0]`` (status
-    :data:`ADAPT_STATUS`); ``events`` (n, 4) ``[sample, kind, actuator, value]``
-    (:data:`ADAPT_EVENTS`).
+    until, events, events logged, coefficients that reached the trust region, updates,
+    next checkpoint]`` (status :data:`ADAPT_STATUS`); ``events`` (n, 4) ``[sample, kind,
+    actuator, value]`` (:data:`ADAPT_EVENTS`); ``zbo``, ``apo`` (na, nb, 2) the output
+    bands' biquad and all-pass states; ``zbr``, ``apr`` the same of the regressors' bands
+    (on ``L x_d``); ``zeb`` (na, nb, n_c + 1, 2) the estimation band-passes' states of the
+    regressors and the error; ``psi`` (na, n_c + 1) this sample's regressors and error;
+    ``phi`` (n_c + 1,), ``g`` (n_c,) scratch; ``pw`` (na, nb + 1) power EWMAs of the
+    scaled ``L x_d`` and of its estimation bands; ``tb`` (na, n_c) int64 coefficients that
+    reached the trust region.
 
 Builders: :meth:`rths.rtloop.substructure.ModalSubstructure.params`,
 :func:`compensation_params`, :func:`kinematics_params`, :func:`safety_params`,
@@ -119,8 +133,8 @@ and a step for it); the clocks pass ``p`` and ``s`` through unchanged.
 
 Record row (:func:`fill_record_row`, the run file's ``/signals`` columns): ``F`` (nf),
 ``xm`` (na), ``W`` (r), ``yn`` (n_out), ``xd`` (na), ``u`` (na), ramp, mode, stage drive
-(m), platen pose (6), lateness (µs); an adaptive loop adds ``theta`` (na × 3, by actuator)
-and the adaptation status.
+(m), platen pose (6), lateness (µs); an adaptive loop adds ``theta`` (na × n_c, by
+actuator) and the adaptation status.
 """
 
 from __future__ import annotations
@@ -255,6 +269,10 @@ class Adaptive(NamedTuple):
     n_hold: int
     max_reverts: int
     revert_follow: float
+    bands: np.ndarray
+    ebands: np.ndarray
+    w_broad: float
+    pw_min: float
 
 
 class AdaptiveState(NamedTuple):
@@ -278,6 +296,16 @@ class AdaptiveState(NamedTuple):
     genv_chk: np.ndarray
     ast: np.ndarray
     events: np.ndarray
+    zbo: np.ndarray
+    apo: np.ndarray
+    zbr: np.ndarray
+    apr: np.ndarray
+    zeb: np.ndarray
+    psi: np.ndarray
+    phi: np.ndarray
+    g: np.ndarray
+    pw: np.ndarray
+    tb: np.ndarray
 
 
 class Kinematics(NamedTuple):
@@ -381,7 +409,7 @@ def fixed_adaptive() -> Adaptive:
     e = np.zeros(0)
     return Adaptive(
         0, z, z, z, np.zeros(3), 0.0, 1.0, 0.0, 0.0, 0.0, np.zeros(5), e, 0.0, e, 0.0, e, e, 0.0,
-        0, 1, 0, 0, 0.0,
+        0, 1, 0, 0, 0.0, np.zeros((0, 6)), np.zeros((0, 5)), 1.0, 1.0,
     )  # fmt: skip
 
 
@@ -418,11 +446,13 @@ N_ADAPT_EVENTS = 4096  # adaptation events a run keeps (the clocks drain them pe
 
 def _new_adaptive_state(ad: Adaptive) -> AdaptiveState:
     n = ad.theta0.shape[0]  # 0 for the fixed loop
+    n_c = ad.theta0.shape[1]
+    nb = ad.bands.shape[0]
     theta = np.array(ad.theta0, dtype=float)
     return AdaptiveState(
         theta=theta,
         est=theta.copy(),
-        P=np.repeat(np.eye(3)[None] * ad.p0, n, axis=0),
+        P=np.repeat(np.eye(n_c)[None] * ad.p0, n, axis=0),
         safe=theta.copy(),
         cand=theta.copy(),
         hd=np.zeros((n, 3)),
@@ -438,6 +468,16 @@ def _new_adaptive_state(ad: Adaptive) -> AdaptiveState:
         genv_chk=np.zeros(n),
         ast=np.zeros(8, np.int64),
         events=np.zeros((N_ADAPT_EVENTS if n else 0, 4)),
+        zbo=np.zeros((n, nb, 2)),
+        apo=np.zeros((n, nb, 2)),
+        zbr=np.zeros((n, nb, 2)),
+        apr=np.zeros((n, nb, 2)),
+        zeb=np.zeros((n, nb, n_c + 1, 2)),
+        psi=np.zeros((n, n_c + 1)),
+        phi=np.zeros(n_c + 1),
+        g=np.zeros(n_c),
+        pw=np.zeros((n, nb + 1)),
+        tb=np.zeros((n, n_c), np.int64),
     )
 
 
@@ -499,22 +539,48 @@ def _biquad(z, i, lp, x):  # pragma: no cover - compiled
 
 
 @njit
+def _section(z, i, k, c, x):  # pragma: no cover - compiled
+    """One sample of the biquad ``c[:5]`` (transposed direct form II, state ``z[i, k]``)."""
+    y = c[0] * x + z[i, k, 0]
+    z[i, k, 0] = c[1] * x - c[3] * y + z[i, k, 1]
+    z[i, k, 1] = c[2] * x - c[4] * y
+    return y
+
+
+@njit
+def _quadrature(ap, i, k, c, x):  # pragma: no cover - compiled
+    """``−A(z) x``, ``A = (c + z⁻¹)/(1 + c z⁻¹)`` the band's all-pass (state ``[x, y]`` of the
+    last sample in ``ap[i, k]``): the band turned by +90° at its centre."""
+    y = c * x + ap[i, k, 0] - c * ap[i, k, 1]
+    ap[i, k, 0] = x
+    ap[i, k, 1] = y
+    return -y
+
+
+@njit
 def _adaptive_output(a, ad, v, u):  # pragma: no cover - compiled
-    """``u = θ₀ v + θ₁ D₁L v + θ₂ D₂L v`` per actuator (``v`` the designed compensator's
-    output, ``L`` the low-pass; the history of ``L v`` shifts)."""
+    """``u = θ₀ v + θ₁ D₁L v + θ₂ D₂L v + Σ_k (a_k B_k v + b_k Q_k v)`` per actuator (``v``
+    the designed compensator's output, ``L`` the low-pass, ``B_k``/``Q_k`` the mode bands;
+    the history of ``L v`` shifts)."""
     theta, hd = ad.theta, ad.hd
     d1 = a.d1
     d2 = d1 * d1
+    bands = a.bands
     for i in range(v.shape[0]):
         hd[i, 2] = hd[i, 1]
         hd[i, 1] = hd[i, 0]
         hd[i, 0] = _biquad(ad.zd, i, a.lp, v[i])
         x0, x1, x2 = hd[i, 0], hd[i, 1], hd[i, 2]
-        u[i] = (
+        acc = (
             theta[i, 0] * v[i]
             + theta[i, 1] * ((x0 - x1) * d1)
             + theta[i, 2] * ((x0 - 2.0 * x1 + x2) * d2)
         )
+        for k in range(bands.shape[0]):
+            yb = _section(ad.zbo, i, k, bands[k], v[i])
+            yq = _quadrature(ad.apo, i, k, bands[k, 5], yb)
+            acc += theta[i, 3 + 2 * k] * yb + theta[i, 4 + 2 * k] * yq
+        u[i] = acc
 
 
 @njit
@@ -534,28 +600,58 @@ def _revert(k, a, ad):  # pragma: no cover - compiled
     coefficients move to it while frozen (``a.revert_follow``: a jump of ``θ`` is a step of
     the command that kicks the very mode that is growing)."""
     theta, est, P, safe, cand = ad.theta, ad.est, ad.P, ad.safe, ad.cand
+    n_c = theta.shape[1]
     for i in range(theta.shape[0]):
-        for j in range(3):
+        for j in range(n_c):
             est[i, j] = safe[i, j]
             cand[i, j] = safe[i, j]
-            for m in range(3):
+            for m in range(n_c):
                 P[i, j, m] = a.p0 if j == m else 0.0
         ad.genv_chk[i] = ad.genv[i]
+
+
+@njit
+def _rls_channel(i, ad, x, err, weight, lo, hi):  # pragma: no cover - compiled
+    """One weighted measurement of actuator ``i``'s recursive least squares: regressors
+    ``x`` (n_c), the a-priori error ``err`` of the applied coefficients (corrected here to
+    the estimate's), weight ``weight``; the estimate stays inside ``[lo, hi]``."""
+    est, theta, P, g = ad.est, ad.theta, ad.P, ad.g
+    n_c = g.shape[0]
+    e = err
+    for j in range(n_c):
+        e -= x[j] * (est[i, j] - theta[i, j])
+    den = 1.0 / weight
+    for j in range(n_c):
+        acc = 0.0
+        for m in range(n_c):
+            acc += P[i, j, m] * x[m]
+        g[j] = acc
+        den += x[j] * acc
+    for j in range(n_c):
+        est[i, j] = min(max(est[i, j] + g[j] * e / den, lo[i, j]), hi[i, j])
+        for m in range(j, n_c):
+            P[i, j, m] -= g[j] * g[m] / den
+            P[i, m, j] = P[i, j, m]
 
 
 @njit
 def _adaptive_update(k, mode, a, ad, xd, xm, kfb):  # pragma: no cover - compiled
     """One sample of the adaptation: the excitation and guard envelopes, the status, the
     recursive least squares (Gauss–Newton) of the filtered tracking error on the
-    pre-filter's filtered regressors, the bounded move of ``θ`` inside the trust region,
-    the checkpoints and the revert (module notes; :mod:`rths.rtloop.adaptive`)."""
+    pre-filter's filtered regressors — broadband and through each mode band's estimation
+    band-pass, each band normalised by its power — the bounded move of ``θ`` inside the
+    trust region, the checkpoints and the revert (module notes; :mod:`rths.rtloop.adaptive`)."""
     theta, est, P, safe, cand = ad.theta, ad.est, ad.P, ad.safe, ad.cand
     zw, zx, zx2, xf, hx = ad.zw, ad.zx, ad.zx2, ad.xf, ad.hx
     ex, genv, genv_chk, ast, events = ad.ex, ad.genv, ad.genv_chk, ad.ast, ad.events
+    psi, phi, pw, tb = ad.psi, ad.phi, ad.pw, ad.tb
     lo, hi, rate, lam, p_max = a.lo, a.hi, a.rate, a.lam, a.p_max
     d1, lp, scale = a.d1, a.lp, a.scale
+    bands, ebands = a.bands, a.ebands
+    nb = bands.shape[0]
     d2 = d1 * d1
     n = theta.shape[0]
+    n_c = theta.shape[1]
     status = ast[0]
     if status != 4:
         if mode != 0:
@@ -572,56 +668,64 @@ def _adaptive_update(k, mode, a, ad, xd, xm, kfb):  # pragma: no cover - compile
             status = 1
     if status == 3 or status == 4:  # frozen after a revert: θ moves to the reverted set
         for i in range(n):
-            for j in range(3):
+            for j in range(n_c):
                 theta[i, j] += a.revert_follow * (est[i, j] - theta[i, j])
     any_adapting = False
     n_before = ast[6]
+    w0 = 1.0 if nb == 0 else a.w_broad
     for i in range(n):
         xi = xd[i]
         ex[i] = a.ex_alpha * ex[i] + (1.0 - a.ex_alpha) * xi * xi
         genv[i] = a.g_alpha * genv[i] + (1.0 - a.g_alpha) * xi * xi
-        # the tracking error and the pre-filter's regressors, both through L:
-        # e = L(x_d − x_m), ψ = L·[x_d, D₁L x_d, D₂L x_d] (the sensitivity of x_m to θ when
-        # the designed C leaves the table's residual G C near 1; (1 + K) undoes the
-        # feedback's share of the error)
+        # the tracking error and the pre-filter's regressors, all through L (scaled by
+        # 1/predicted RMS): e = (1 + K) L(x_d − x_m), ψ = L·[x_d, D₁L x_d, D₂L x_d,
+        # B_k L x_d, Q_k L x_d …] (the sensitivity of x_m to θ when the designed C leaves
+        # the table's residual G C near 1; (1 + K) undoes the feedback's share of the error)
+        sc = scale[i]
         yx = _biquad(zx, i, lp, xm[i])
         xf[i] = yx
         yd = _biquad(zw, i, lp, xd[i])
         hx[i, 2] = hx[i, 1]
         hx[i, 1] = hx[i, 0]
         hx[i, 0] = _biquad(zx2, i, lp, yd)
-        if status != 1 or ex[i] < a.ex_min[i] * a.ex_min[i]:
+        psi[i, 0] = yd * sc
+        psi[i, 1] = (hx[i, 0] - hx[i, 1]) * d1 * sc
+        psi[i, 2] = (hx[i, 0] - 2.0 * hx[i, 1] + hx[i, 2]) * d2 * sc
+        for m in range(nb):
+            yb = _section(ad.zbr, i, m, bands[m], yd)
+            psi[i, 3 + 2 * m] = yb * sc
+            psi[i, 4 + 2 * m] = _quadrature(ad.apr, i, m, bands[m, 5], yb) * sc
+        psi[i, n_c] = (yd - yx) * (1.0 + kfb[i]) * sc
+        pw[i, 0] = a.ex_alpha * pw[i, 0] + (1.0 - a.ex_alpha) * psi[i, 0] * psi[i, 0]
+        adapting = status == 1 and ex[i] >= a.ex_min[i] * a.ex_min[i]
+        if adapting:
+            any_adapting = True
+            _rls_channel(i, ad, psi[i], psi[i, n_c], w0, lo, hi)
+        # each mode band: the error and the regressors through its estimation band-pass,
+        # weighted by 1 / the band's power (every band counts alike)
+        for m in range(nb):
+            for j in range(n_c + 1):
+                phi[j] = _section(ad.zeb[i], m, j, ebands[m], psi[i, j])
+            pw[i, m + 1] = a.ex_alpha * pw[i, m + 1] + (1.0 - a.ex_alpha) * phi[0] * phi[0]
+            if adapting:
+                _rls_channel(i, ad, phi, phi[n_c], 1.0 / max(pw[i, m + 1], a.pw_min), lo, hi)
+        if not adapting:
             continue
-        any_adapting = True
-        sc = scale[i]
-        f0 = yd * sc
-        f1 = (hx[i, 0] - hx[i, 1]) * d1 * sc
-        f2 = (hx[i, 0] - 2.0 * hx[i, 1] + hx[i, 2]) * d2 * sc
-        p00, p01, p02 = P[i, 0, 0], P[i, 0, 1], P[i, 0, 2]
-        p11, p12, p22 = P[i, 1, 1], P[i, 1, 2], P[i, 2, 2]
-        g0 = p00 * f0 + p01 * f1 + p02 * f2
-        g1 = p01 * f0 + p11 * f1 + p12 * f2
-        g2 = p02 * f0 + p12 * f1 + p22 * f2
-        den = lam + f0 * g0 + f1 * g1 + f2 * g2
-        err = (yd - yx) * (1.0 + kfb[i]) * sc
-        est[i, 0] = min(max(est[i, 0] + g0 * err / den, lo[i, 0]), hi[i, 0])
-        est[i, 1] = min(max(est[i, 1] + g1 * err / den, lo[i, 1]), hi[i, 1])
-        est[i, 2] = min(max(est[i, 2] + g2 * err / den, lo[i, 2]), hi[i, 2])
         # forgetting pauses while the covariance is large (no wind-up in a quiet direction)
-        fl = lam if p00 + p11 + p22 < p_max else 1.0
-        P[i, 0, 0] = (p00 - g0 * g0 / den) / fl
-        P[i, 0, 1] = P[i, 1, 0] = (p01 - g0 * g1 / den) / fl
-        P[i, 0, 2] = P[i, 2, 0] = (p02 - g0 * g2 / den) / fl
-        P[i, 1, 1] = (p11 - g1 * g1 / den) / fl
-        P[i, 1, 2] = P[i, 2, 1] = (p12 - g1 * g2 / den) / fl
-        P[i, 2, 2] = (p22 - g2 * g2 / den) / fl
+        tr = 0.0
+        for j in range(n_c):
+            tr += P[i, j, j]
+        if tr < p_max:
+            for j in range(n_c):
+                for m in range(n_c):
+                    P[i, j, m] /= lam
         ast[6] += 1
-        for j in range(3):
+        for j in range(n_c):
             target = est[i, j]
             if target <= lo[i, j] or target >= hi[i, j]:
-                bit = 1 << (3 * i + j)
-                if (ast[5] & bit) == 0:
-                    ast[5] |= bit
+                if tb[i, j] == 0:
+                    tb[i, j] = 1
+                    ast[5] += 1
                     _adaptive_event(ast, events, k, 4, i, j)
             # a smooth follow of the estimate (its sample-to-sample jitter would reach the
             # command through the compensator's high-frequency gain), bounded in rate
@@ -661,7 +765,7 @@ def _adaptive_update(k, mode, a, ad, xd, xm, kfb):  # pragma: no cover - compile
             ast[7] = k + a.n_check
             for i in range(n):
                 genv_chk[i] = genv[i]
-                for j in range(3):
+                for j in range(n_c):
                     safe[i, j] = cand[i, j]
                     cand[i, j] = theta[i, j]
         if status == 1 and not any_adapting:
@@ -857,7 +961,7 @@ def fill_record_row(row, s, stage, pose, lateness):  # pragma: no cover - compil
     if theta.shape[0] > 0:  # an adaptive loop: its coefficients and status
         c += 7
         for i in range(theta.shape[0]):
-            for j in range(3):
+            for j in range(theta.shape[1]):
                 row[c] = theta[i, j]
                 c += 1
         row[c] = ad.ast[0]

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from rths.analysis.modes import plane_modes
 from rths.analysis.planning import blwn_psd
 from rths.analysis.substructuring import tphs
 from rths.errors import ModelError
@@ -195,7 +196,7 @@ def build_loop_setup(
     if adaptive is not None:
         law = build_adaptive_law(
             adaptive, fs=fs, band_hz=tracking_band(system), predicted_rms=predicted,
-            detector_limit=env_limit,
+            detector_limit=env_limit, mode_hz=[m.freq_hz for m in plane_modes(system)],
         )  # fmt: skip
     return LoopSetup(
         fs=fs,
@@ -251,5 +252,5 @@ def record_channels(setup: LoopSetup) -> list[tuple[str, str, str]]:
     ]
     ch.append(("lateness_us", "us", "start of step after its deadline (paced clock)"))
     if setup.adaptive is not None:
-        ch += adaptive_channels(setup.actuators)
+        ch += adaptive_channels(setup.actuators, setup.adaptive.n_bands)
     return ch
