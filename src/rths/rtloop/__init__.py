@@ -29,6 +29,7 @@ _EXPORTS = {
     "build_adaptive_law": ".adaptive",
     "build_loop_setup": ".setup",
     "byte_size": ".preflight",
+    "coefficient_names": ".adaptive",
     "coefficient_summary": ".adaptive",
     "Compensation": ".kernel",
     "compensation_params": ".kernel",

@@ -28,8 +28,13 @@ share normalised by its own power (:mod:`rths.rtloop.adaptive`).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import scipy.signal
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
 
 __all__ = [
     "band_coefficients",
@@ -39,7 +44,9 @@ __all__ = [
 ]
 
 
-def band_coefficients(freq_hz, fs: float, half_width: float) -> np.ndarray:
+def band_coefficients(
+    freq_hz: Sequence[float] | np.ndarray, fs: float, half_width: float
+) -> np.ndarray:
     """The bands' filters in the kernel's layout (module notes), ``(n_bands, 5)``, centred
     on ``freq_hz`` with half-power at ``± half_width`` (relative, 0 < w < 0.5)."""
     f = np.atleast_1d(np.asarray(freq_hz, dtype=float))
@@ -56,7 +63,9 @@ def band_coefficients(freq_hz, fs: float, half_width: float) -> np.ndarray:
     return out
 
 
-def estimation_bands(freq_hz, fs: float, half_width: float) -> np.ndarray:
+def estimation_bands(
+    freq_hz: Sequence[float] | np.ndarray, fs: float, half_width: float
+) -> np.ndarray:
     """The estimator's band-passes ``E_k`` as biquads ``[b0, b1, b2, a1, a2]``
     (``a0 = 1``), ``(n_bands, 5)``: unit gain and zero phase at ``freq_hz``, half-power at
     ``± half_width``."""
