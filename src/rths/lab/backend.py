@@ -262,6 +262,13 @@ class Backend(abc.ABC):
         """
         return None
 
+    def velocity_capacity(self) -> dict[str, float] | None:
+        """The largest piston speed of each actuator ``{name: m/s}`` (a servo valve's flow
+        at full opening and no load over the piston area), or ``None`` (the default: not
+        known). What a test may ask of the table is checked against it
+        (:mod:`rths.lab.capacity`)."""
+        return None
+
     def truth(self) -> dict[str, np.ndarray]:
         """Noiseless values of the last :meth:`read_sample`, for records (e.g. the platen
         ``"pose"`` (6,), m and rad); ``{}`` when the rig has none (real hardware)."""

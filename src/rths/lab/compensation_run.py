@@ -16,6 +16,11 @@ without them it is white over the band at the identification's RMS. The noise fl
 the ones given (the ``[lab]`` converters, :func:`rths.lab.configured.compensation_context`),
 else the converters the backend reports (the virtual lab), else the LVDT floor measured by
 the uncompensated test (:meth:`rths.lab.tracking.TrackingTest.measured_lvdt_floor`).
+
+With the test known, the drive is the test's own motion, so a test whose velocity the
+backend's valves cannot deliver (:func:`rths.lab.capacity.require_velocity_capacity`) is
+refused before the first identification: identified in saturation, the table would look
+slower and more delayed than it is, and the design would be wrong everywhere.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ import numpy as np
 
 from rths.errors import ConfigError, RthsError, StabilityError
 from rths.lab.backend import Backend
+from rths.lab.capacity import require_velocity_capacity
 from rths.lab.tracking import (
     TrackingTest,
     drive_records,
@@ -314,6 +320,8 @@ def run_compensation(
         No design meets the policy, or a design is unstable (nothing is returned or written).
     FitError
         A plant that cannot be fitted.
+    ConfigError
+        The test asks for more velocity than the backend's valves deliver (module notes).
     """
     from rths.io.config import CompensationConfig
 
@@ -350,6 +358,11 @@ def run_compensation(
         )
 
     weighting = _fit_weighting(fit_weighting, system, geometry)
+    # the hybrid drive is the test's own motion: a table that cannot follow it would be
+    # identified in saturation (refused before anything moves)
+    velocity = None
+    if has_test:
+        velocity = require_velocity_capacity(backend, system, geometry, interface_height)
     unc = test(Compensator.identity(names, fs), "uncompensated")
     if noise is None:
         noise = _backend_floors(backend)
@@ -429,6 +442,8 @@ def run_compensation(
         "fit_weighting": weighting,
         "identification_rms_m": dict(zip(names, map(float, final.drive_rms), strict=True)),
     }
+    if velocity is not None:
+        info["velocity_capacity"] = velocity.summary()
     comp = Compensator(comp.names, comp.fs, comp.feedforward, comp.feedback_gain, comp.plants, info)
     design = Design(comp, design.choices, design.spectrum, design.options)
     return CompensationRun(comp, unc, final, history, len(history), met, design)

@@ -18,6 +18,13 @@ the loop kernel runs), evaluated at two operating points of the table:
   through in seconds (``small_amplitude = "limit cycle"``: a warning in the run's record,
   not a refusal unless ``[run.safety] gate_refuse_small_amplitude``).
 
+A test that asks the actuators for more velocity than their valves deliver at full opening
+(:func:`rths.lab.capacity.check_velocity`, on a backend that states its
+``velocity_capacity``) saturates them: the table then lags far more than the linear model
+says and the loop diverges while the poles decay (generated systems of
+``benchmarks/bench_adaptive.py`` aborted 3–20 s after passing). The gate refuses it
+(``saturation``), whatever the poles; ``--force`` runs it, logged.
+
 A backend without a model (``linear_model`` returns ``None``) is judged on the
 compensator's fitted models (:func:`rths.lab.loop_check.fitted_loop_plant`: measured at the
 test amplitude; the small-amplitude behaviour is then not assessed). With neither, or with a
@@ -102,6 +109,9 @@ class GateResult:
     refuse_small_amplitude : bool
         Also refuse a loop that grows at rest (``gate_refuse_small_amplitude``).
     amplitude : {actuator: RMS velocity m/s} the deciding model was linearised at
+    saturation : str or None
+        Why the linear verdict does not hold for this test: it asks the actuators for more
+        velocity than their valves deliver (:mod:`rths.lab.capacity`); the gate then refuses.
     """
 
     verdict: LoopVerdict | None
@@ -111,6 +121,7 @@ class GateResult:
     amplitude: dict | None = None
     worst_at: str = "design"
     trust_scale: float = 1.0
+    saturation: str | None = None
 
     # -- the verdict in short ----------------------------------------------------------------
     @property
@@ -141,7 +152,7 @@ class GateResult:
     @property
     def passed(self) -> bool:
         """Whether the gate lets the run start without ``--force``."""
-        if self.verdict is None:
+        if self.verdict is None or self.saturation is not None:
             return False
         if not self.verdict.deciding.band[1] < self.growth_limit:
             return False
@@ -153,6 +164,8 @@ class GateResult:
 
     def reason(self) -> str:
         """Why the gate refuses (one line)."""
+        if self.saturation is not None:
+            return f"the stability verdict (a linear loop) does not hold: {self.saturation}"
         if self.verdict is None:
             return f"the stability gate cannot judge this loop: {self.cannot_judge}"
         v = self.verdict
@@ -175,6 +188,7 @@ class GateResult:
             "refuse_small_amplitude": self.refuse_small_amplitude,
             "warning": self.warning(),
             "cannot_judge": self.cannot_judge,
+            "saturation": self.saturation,
             "amplitude_rms_velocity_m_s": self.amplitude,
             # kept for readers of earlier summaries
             "stable": self.stable,
@@ -300,6 +314,17 @@ def operating_amplitude(
     return {name: float(v) for name, v in zip(setup.actuators, rms, strict=True)}
 
 
+def _saturation(backend: Backend, system: NotionalSystem) -> str | None:
+    """Why the test saturates the backend's valves (:mod:`rths.lab.capacity`), or ``None``."""
+    from rths.lab.capacity import check_velocity
+
+    stated = getattr(backend, "velocity_capacity", None)
+    if system is None or not callable(stated) or not stated():
+        return None
+    check = check_velocity(backend, system, backend.geometry, backend.interface_height)
+    return None if check is None or check.fits else f"{check.message()}; {check.hint()}"
+
+
 def stability_gate(
     setup: LoopSetup,
     *,
@@ -325,7 +350,11 @@ def stability_gate(
     uncertainty : ModelUncertainty, optional
     """
     io_delay = getattr(backend, "io_delay", None)
-    policy = {"growth_limit": float(growth_limit), "refuse_small_amplitude": refuse_small_amplitude}
+    policy = {
+        "growth_limit": float(growth_limit),
+        "refuse_small_amplitude": refuse_small_amplitude,
+        "saturation": _saturation(backend, system),
+    }
     if io_delay is None:
         return GateResult(None, cannot_judge="the backend does not state its I/O delay", **policy)
     n_states = setup.numerical.n_states

@@ -305,6 +305,16 @@ class VirtualLab(Backend):
         """
         return linearize(self, forces, amplitude)
 
+    def velocity_capacity(self) -> dict[str, float] | None:
+        """Each servo-hydraulic actuator's no-load velocity (m/s,
+        :attr:`rths.transfer.hydraulic.ServoHydraulicActuator.no_load_velocity`); ``None``
+        for a table of linear actuators (no flow limit)."""
+        acts = getattr(self.rig, "actuators", ()) or ()
+        if self.rig.mode != "hydraulic" or len(acts) != self.geometry.n:
+            return None
+        names = self.geometry.names
+        return {n: float(a.no_load_velocity) for n, a in zip(names, acts, strict=True)}
+
     def oil_column_modes(self) -> dict[str, float]:
         """Oil-column natural frequencies (Hz;
         :func:`rths.lab.virtual.analysis.oil_column_modes`)."""
