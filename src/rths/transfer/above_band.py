@@ -32,6 +32,9 @@ the integrals up to Nyquist (:func:`above_band_ratio`; on records: Welch PSDs of
 steady window, :func:`measured_above_band`). An actuator the test hardly moves (desired
 in-band RMS below :data:`DRIVEN_SHARE` of the largest) has only noise in its band, so its
 ratio says nothing about the compensator; it is reported but not judged (:func:`driven`).
+Likewise an actuator the test moves less than the LVDT's own noise (:func:`above_lvdt_noise`):
+above the band its displacement is the floor and its command the floor fed back through
+``K``, whatever the compensator.
 
 The band
 --------
@@ -64,6 +67,7 @@ __all__ = [
     "AboveBandPolicy",
     "NoiseFloors",
     "above_band_ratio",
+    "above_lvdt_noise",
     "converter_floor_psd",
     "driven",
     "loop_spectra",
@@ -196,6 +200,20 @@ def above_band_ratio(freq: np.ndarray, psd: np.ndarray, band_hi: float) -> np.nd
     with np.errstate(divide="ignore", invalid="ignore"):
         r = np.sqrt(np.where(inside > 0, above / np.where(inside > 0, inside, 1.0), np.inf))
     return r
+
+
+def above_lvdt_noise(in_band_rms: np.ndarray, noise: NoiseFloors, fs: float) -> np.ndarray:
+    """Mask of the actuators whose desired in-band RMS reaches the LVDT's noise RMS
+    (``0 … fs/2``): the ones the test moves above the sensor's own noise.
+
+    Below it the measured displacement above the band is the LVDT's floor and the command
+    above the band that floor fed back through ``K``, whatever the compensator: no design
+    can change either ratio, and none is to blame (the transverse Y1 of a soft, heavy
+    system moves 4.7 µm RMS beside a 5.2 µm floor; the floor alone puts 105 % of its
+    in-band RMS above the band). Such an actuator is not judged, as one below
+    :data:`DRIVEN_SHARE`.
+    """
+    return np.asarray(in_band_rms, float) >= noise.rms("lvdt", fs)
 
 
 def driven(in_band_rms: np.ndarray) -> np.ndarray:

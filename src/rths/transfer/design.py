@@ -41,17 +41,20 @@ Selection
 ---------
 Admitted are the candidates that meet the policy
 (:class:`~rths.transfer.above_band.AboveBandPolicy`; the ratios are judged for the actuators
-the test moves). Each is scored by ``sqrt(weighted_err² + noise_err²)``, ``noise_err`` the
-share of J2 the noise floors alone add (``100 sqrt(Σ (G_L + |A|² G_u)/|1 + A K|² / Σ G_d)``):
-the error the test will measure in the band (for an actuator the test does not move,
-uniform weights, and the noise measured against the test's largest motion). Of the
-candidates within
+the test moves above the LVDT's noise: :func:`~rths.transfer.above_band.driven`,
+:func:`~rths.transfer.above_band.above_lvdt_noise`). Each is scored by
+``sqrt(weighted_err² + noise_err²)``, ``noise_err`` the share of J2 the noise floors alone
+add (``100 sqrt(Σ (G_L + |A|² G_u)/|1 + A K|² / Σ G_d)``): the error the test will measure
+in the band (for an actuator the test does not move, uniform weights, and the noise
+measured against the test's largest motion). Of the candidates within
 :data:`SELECTION_TOLERANCE` (5 %) of the best score the one with the least gain up to Nyquist
 is chosen: the tracking landscape is flat over many orders and cutoffs whose gains differ
 by tens of dB, and designs that track alike, or whose differences drown in the noise floor,
 are told apart by what they amplify. When none is admitted the design is refused
 (:class:`~rths.errors.StabilityError`) naming the closest candidate and by how much it
-breaks the policy.
+breaks the policy, and what would help: where the test's own motion reaches past the band
+(a coupled mode just above its edge, which the inverse must track), the band that holds it
+(:data:`OWN_MOTION_SHARE`), since no drive level or noise floor changes that ratio.
 
 Defaults
 --------
@@ -75,13 +78,20 @@ from rths.analysis.tracking import phase_delay
 from rths.errors import DataError, FitError, RthsError, StabilityError
 from rths.models.lti import TransferFunction
 from rths.progress import ProgressCallback, counted
-from rths.transfer.above_band import AboveBandPolicy, NoiseFloors, above_band_ratio, driven
+from rths.transfer.above_band import (
+    AboveBandPolicy,
+    NoiseFloors,
+    above_band_ratio,
+    above_lvdt_noise,
+    driven,
+)
 from rths.transfer.compensation import Compensator, design_compensator, discretize, lpic
 from rths.transfer.iteration import PlantFit, fit_plant
 
 __all__ = [
     "MIN_COHERENCE",
     "ORDERS",
+    "OWN_MOTION_SHARE",
     "SELECTION_TOLERANCE",
     "ActuatorChoice",
     "Candidate",
@@ -101,6 +111,9 @@ ORDERS = (2, 3, 4, 5, 6, 7, 8)
 SELECTION_TOLERANCE = 0.05
 #: above the band, a measured plant line with less coherence than this is not trusted
 MIN_COHERENCE = 0.5
+#: the band a refusal suggests holds the test's motion up to this share of the policy's
+#: ratio (the inverse's gain above the band multiplies what is left)
+OWN_MOTION_SHARE = 0.1
 
 
 def cutoff_grid(band_hi: float, fs: float, n: int = 12) -> np.ndarray:
@@ -303,11 +316,13 @@ class ActuatorChoice:
     chosen: Candidate
     candidates: tuple[Candidate, ...]
     judged: bool
+    at_lvdt_floor: bool = False
 
     def summary(self) -> dict:
         return {
             **self.chosen.summary(),
             "judged_by_policy": self.judged,
+            "at_lvdt_floor": self.at_lvdt_floor,
             "candidates_evaluated": len(self.candidates),
             "candidates_admitted": sum(c.admitted for c in self.candidates),
         }
@@ -506,9 +521,25 @@ def _candidates(
     return out
 
 
+def _own_motion_edge(freq, desired, band_hi: float, max_ratio: float) -> float | None:
+    """Where the test's desired motion ends: the lowest line above ``band_hi`` above which
+    its own above-band ratio is at most :data:`OWN_MOTION_SHARE` of the policy's limit;
+    ``None`` when it already is at ``band_hi``."""
+    f = np.asarray(freq, float)
+    g = np.asarray(desired, float)
+    limit = OWN_MOTION_SHARE * max_ratio
+    if not above_band_ratio(f, g, band_hi) > limit:
+        return None
+    for edge in f[f > band_hi]:
+        if above_band_ratio(f, g, float(edge)) <= limit:
+            return float(edge)
+    return None
+
+
 def _choose(
-    cands: list[Candidate], policy: AboveBandPolicy, name: str, own_ratio: float, band_hi: float
-) -> Candidate:
+    cands: list[Candidate], policy: AboveBandPolicy, name: str, own_ratio: float, band_hi: float,
+    own_edge: float | None = None,
+) -> Candidate:  # fmt: skip
     admitted = [c for c in cands if c.admitted]
     if not admitted:
         closest = min(cands, key=lambda c: (c.excess, c.j2_pct))
@@ -516,6 +547,15 @@ def _choose(
             "raise max_above_band_ratio (--above-band-max) if the test can take it, drive the "
             "test harder, or lower the noise floors"
         )
+        if own_ratio > 0 and own_edge is not None:
+            # the test's own motion above the edge, tracked through the inverse's gain
+            # there, is what fills the command: no noise floor or drive level changes that
+            hint = (
+                f"the desired motion itself has {100 * own_ratio:.1f} % of its in-band RMS "
+                f"above {band_hi:g} Hz (a coupled mode just above the band?), which the "
+                "inverse amplifies as it tracks it: widen the band ([test] band_hz, --band) "
+                f"to {np.ceil(own_edge):g} Hz, where the test's motion ends"
+            )
         if own_ratio > policy.max_ratio:
             hint = (
                 f"the desired motion itself has {100 * own_ratio:.1f} % of its in-band RMS "
@@ -602,7 +642,11 @@ def design_from_plants(
             raise DataError(f"coherence {coh.shape} does not match the plants {A.shape}")
         A = held_beyond_coherence(f, A, coh, options.fit_band[1])
     inband = (f >= lo) & (f <= hi) & (f > 0)
-    judged = driven(np.sqrt(spectrum.desired[inband].sum(axis=0)))
+    df = float(f[1] - f[0])
+    in_band_rms = np.sqrt(spectrum.desired[inband].sum(axis=0) * df)
+    # an actuator moved less than the LVDT's noise: its ratios are the floor's
+    at_floor = ~above_lvdt_noise(in_band_rms, spectrum.noise, fs)
+    judged = driven(in_band_rms) & ~at_floor
     totals = spectrum.desired.sum(axis=0)
     ref_power = float(totals[judged].max()) if judged.any() else None
     choices = {}
@@ -612,8 +656,11 @@ def design_from_plants(
             bool(judged[i]), spectrum.floor, ref_power, name,
         )  # fmt: skip
         own = float(above_band_ratio(f, spectrum.desired[:, i], hi))
-        chosen = _choose(cands, options.policy, name, own if judged[i] else 0.0, hi)
-        choices[name] = ActuatorChoice(name, chosen, tuple(cands), bool(judged[i]))
+        edge = _own_motion_edge(f, spectrum.desired[:, i], hi, options.policy.max_ratio)
+        chosen = _choose(cands, options.policy, name, own if judged[i] else 0.0, hi, edge)
+        choices[name] = ActuatorChoice(
+            name, chosen, tuple(cands), bool(judged[i]), bool(at_floor[i])
+        )
     fits = [choices[n].chosen.fit for n in names]
     meta = {
         "fit": {
