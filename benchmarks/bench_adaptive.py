@@ -54,23 +54,44 @@ class Case:
     valve_bw_end: float = 1.0  # valve bandwidth at the end of the excitation (× nominal)
     bulk_end: float = 1.0  # bulk modulus at the end (× nominal)
     run_mass_scale: float = 1.0  # equipment mass during the run over the compensated one
+    exciter_rms_in: float = 0.2  # the drive: stage displacement RMS (in), the example's 0.2
+    band_hz: tuple[float, float] = (0.5, 20.0)  # [test] band_hz, the example's
     extra: dict = field(default_factory=dict)
 
 
-#: 12 generated systems spanning the brief's ranges, and the drift cases
+#: 12 generated systems spanning the brief's ranges, and the drift cases.
+#:
+#: The drive is the example's (0.2 in of the 5 kg stage) unless the table cannot follow the
+#: motion it makes: a lab sets the drive the table can deliver. The 1-gpm valves move a
+#: piston at most 0.171 m/s (full opening, no load); ``rths compensate`` and the run's gate
+#: now refuse a test whose 3σ actuator velocity exceeds that
+#: (:func:`rths.lab.capacity.check_velocity`), and the runs that asked for it aborted within
+#: 3–20 s (benchmarks/results/adaptive_unfinished.txt). At 0.2 in the example itself uses
+#: 0.83 of it; the four lowered drives below use 0.81–0.87.
 GENERATED = [
-    Case("m20", mass_kg=20.0),
+    # 3σ velocity at 0.2 in: 1.71× the valves' (Z); 0.1 in is also what a 20 kg pump's own
+    # forces are beside the 40 kg one's (the example's drive is a force, stage mass × its
+    # acceleration, and does not scale with the equipment)
+    Case("m20", mass_kg=20.0, exciter_rms_in=0.1),
     Case("m100", mass_kg=100.0, cg_height_in=7.0),
+    # the example's drive; its transverse Y1 moves less than the LVDT's noise, which the
+    # design no longer holds against it (rths.transfer.above_band.above_lvdt_noise)
     Case("m60-soft", mass_kg=60.0, iso_scale=(0.5, 0.5, 0.5)),
-    Case("m30-stiff", mass_kg=30.0, iso_scale=(1.5, 1.5, 1.5)),
+    # 1.62× the valves' velocity at 0.2 in (stiff isolators pass the rocking to Z)
+    Case("m30-stiff", mass_kg=30.0, iso_scale=(1.5, 1.5, 1.5), exciter_rms_in=0.1),
     Case("x-soft-y-stiff", iso_scale=(0.5, 1.5, 1.0)),
     Case("x-stiff-z-soft", iso_scale=(1.5, 1.0, 0.5)),
     Case("cg-low", cg_height_in=5.0),
-    Case("cg-high", cg_height_in=12.0),
+    Case("cg-high", cg_height_in=12.0, exciter_rms_in=0.15),  # 1.16× at 0.2 in
     Case("plates-2-2", plates=(2, 2)),
     Case("plates-1-2", plates=(1, 2), mass_kg=50.0),
     Case("m80-soft-high", mass_kg=80.0, iso_scale=(0.7, 0.7, 1.2), cg_height_in=10.0),
-    Case("m25-z-stiff", mass_kg=25.0, iso_scale=(1.0, 1.0, 1.5), plates=(1, 2)),
+    # 1.62× the valves' velocity at 0.2 in; and its out-of-phase rocking mode is at 20.5 Hz,
+    # above the example's 20 Hz band edge: a lab tests up to where the system's modes are
+    # (the design refused the 20 Hz band: the mode's motion, tracked by the inverse, puts
+    # 10.1 % of the command above the band, and says so)
+    Case("m25-z-stiff", mass_kg=25.0, iso_scale=(1.0, 1.0, 1.5), plates=(1, 2),
+         exciter_rms_in=0.1, band_hz=(0.5, 22.0)),
 ]
 DRIFT = [
     Case("drift-valve", valve_bw_end=0.8),
@@ -90,6 +111,8 @@ def case_dict(case: Case, *, mass_scale: float = 1.0, adaptive: bool = False) ->
     k = [61.0, 61.0, 192.0]
     eq["isolators"]["stiffness"] = [f"{k[i] * case.iso_scale[i]} lbf/in" for i in range(3)]
     d["support"]["plates_per_level"] = list(case.plates)
+    eq["exciter"]["rms"] = f"{case.exciter_rms_in} in"
+    d["test"]["band_hz"] = list(case.band_hz)
     d["compensation"]["adaptive"] = adaptive
     # the gate policy this comparison was designed with (1/s, the default before the one
     # verdict made it 0): it compares tracking, fixed vs adaptive, on loops that grow at most
