@@ -69,6 +69,7 @@ from rths.analysis.stability import (
 )
 from rths.analysis.substructuring import tphs
 from rths.errors import ModelError
+from rths.lab.capacity import check_velocity
 from rths.models.lti import StateSpace, drop_inert_states, series
 from rths.models.substructures import substructure_frfs
 from rths.rtloop.setup import LoopSetup
@@ -316,8 +317,6 @@ def operating_amplitude(
 
 def _saturation(backend: Backend, system: NotionalSystem) -> str | None:
     """Why the test saturates the backend's valves (:mod:`rths.lab.capacity`), or ``None``."""
-    from rths.lab.capacity import check_velocity
-
     stated = getattr(backend, "velocity_capacity", None)
     if system is None or not callable(stated) or not stated():
         return None
