@@ -43,12 +43,14 @@ loop, logged.
 
 Adaptive loops
 --------------
-An adaptive loop (:mod:`rths.rtloop.adaptive`) is judged at its start and at the eight
-corners of its trust region (the feedforward ``Θ(z) C(z)`` of each); the deciding verdict is
-the worst of them (``worst_at``). When the start passes and a corner does not, the trust
-region is narrowed about the design (halved, at most :data:`MAX_NARROWINGS` times) until
-every corner passes; the narrowed region replaces ``setup.adaptive`` (the run adapts inside
-it) and ``trust_scale`` says how far it was narrowed.
+An adaptive loop (:mod:`rths.rtloop.adaptive`) is judged at its start and at the corners
+of its trust region (the feedforward ``Θ(z) C(z)`` of each: the polynomial's 8, and with
+``n`` mode bands ``40 + 4n`` worst cases, :func:`rths.transfer.prefilter.trust_region_corners`);
+the deciding verdict is the worst of them (``worst_at``). When the start passes and a corner
+does not, the trust region is narrowed about the design (halved, at most
+:data:`MAX_NARROWINGS` times) until every corner passes; the narrowed region replaces
+``setup.adaptive`` (the run adapts inside it) and ``trust_scale`` says how far it was
+narrowed.
 """
 
 from __future__ import annotations
