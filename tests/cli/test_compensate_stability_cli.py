@@ -104,3 +104,16 @@ def test_stability_of_the_uncompensated_6dof_table(tmp_path, example_paths, syst
     assert coupling["delay_margin_ms"] == pytest.approx(5.7, abs=0.1)
     assert (out / "stability.png").stat().st_size > 1000
     assert json.loads((out / "stability.json").read_text())["verdict"] == "unstable"
+
+
+def test_the_design_line_says_why_an_actuator_is_not_judged():
+    from rths.cli.compensate import predicted_line
+
+    p = {"order": 6, "cutoff_hz": 40.0, "tracking_err_pct": 1.0, "delay_ms": 0.0, "j2_pct": 0.5,
+         "above_band": {"command_ratio": 0.031, "lvdt_ratio": 0.052}}  # fmt: skip
+    judged = predicted_line("X1", {**p, "judged_by_policy": True}, 0.1)
+    assert "command 3.1 %, displacement 5.2 % (≤ 10 %)" in judged
+    idle = predicted_line("X1", {**p, "judged_by_policy": False}, 0.1)
+    assert idle.endswith("not judged (the test does not move it)")
+    floor = predicted_line("X1", {**p, "judged_by_policy": False, "at_lvdt_floor": True}, 0.1)
+    assert floor.endswith("not judged (the test moves it less than its LVDT's noise)")

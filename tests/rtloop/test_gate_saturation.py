@@ -45,9 +45,12 @@ def test_the_gate_refuses_a_drive_the_valves_cannot_follow(example_paths):
     assert reason.startswith("the stability verdict (a linear loop) does not hold")
     assert f"{check.capacity[worst]:.3f} m/s its valve delivers" in reason
     assert f"to at most {check.largest_exciter_rms / INCH:.3g} in" in reason
+    # compensating the table does not help a valve that cannot deliver: the hint says only --force
+    assert gate.hint() == "--force to override" and "compensate" not in gate.hint()
     # a backend that states no capacity is judged on its poles alone, as before
     lab_blind = type("Blind", (), {})()
     for k in ("io_delay", "linear_model", "geometry", "interface_height"):
         setattr(lab_blind, k, getattr(lab, k))
     blind = stability_gate(s.setup, backend=lab_blind, system=hot, compensator=s.compensator)
     assert blind.saturation is None and blind.passed
+    assert blind.hint("--force to export it") == "compensate the table, or --force to export it"

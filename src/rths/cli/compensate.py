@@ -72,6 +72,8 @@ def predicted_line(name: str, p: dict, limit: float) -> str:
             f" above band: command {100 * ab['command_ratio']:.1f} %, displacement "
             f"{100 * ab['lvdt_ratio']:.1f} % (≤ {100 * limit:g} %)"
         )
+    elif p.get("at_lvdt_floor", False):
+        line += " above band: not judged (the test moves it less than its LVDT's noise)"
     else:
         line += " above band: not judged (the test does not move it)"
     return line

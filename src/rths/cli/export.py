@@ -330,7 +330,7 @@ def _export_loop(file, fmt, folder, name, compensator, duration, force):
     if not gate.passed and not force:
         from rths.errors import StabilityError
 
-        raise StabilityError(gate.reason(), hint="compensate the table, or --force to export it")
+        raise StabilityError(gate.reason(), hint=gate.hint("--force to export it"))
     schedule = session.setup.schedule(settings)
     origin = _origin_line("config", file, compensator)
     info = {"config": str(file), "compensator": None if compensator is None else str(compensator)}

@@ -180,6 +180,12 @@ class GateResult:
             )
         return f"the gate refuses a small-amplitude limit cycle: {v.limit_cycle_note()}"
 
+    def hint(self, forced: str = "--force to override") -> str:
+        """What the user can do about the refusal (the saturation message carries its own)."""
+        if self.saturation is not None:
+            return forced
+        return f"compensate the table, or {forced}"
+
     def summary(self) -> dict:
         out = {
             "verdict": self.label,

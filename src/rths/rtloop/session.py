@@ -225,7 +225,7 @@ class RTHSSession:
                 raise
             gate, skipped = None, exc.one_line()
         if gate is not None and not gate.passed and not force:
-            raise StabilityError(gate.reason(), hint="compensate the table, or --force to override")
+            raise StabilityError(gate.reason(), hint=gate.hint())
         fs = self.setup.fs
         sched = self.setup.schedule(settings)
         n_up, n_end = sched.n_up, sched.n_end
