@@ -91,3 +91,21 @@ def test_a_test_the_valves_cannot_follow_is_refused_before_anything_moves(exampl
     assert f"at most {largest / INCH:.3g} in" in err.hint
     at_limit = check.demand_rms * largest / hot.exciter.rms
     assert np.max(PEAK_FACTOR * at_limit / check.capacity) == pytest.approx(1.0, rel=1e-12)
+
+
+def test_the_operator_can_override_the_refusal_and_the_record_says_so(example_paths):
+    from rths.io.config import CompensationConfig
+
+    hot_lab, hot, h = _lab(example_paths["6dof"], exciter_rms_in=0.3)
+    short = CompensationConfig(iterations=1, duration_s=6.0)
+    with hot_lab:
+        run = run_compensation(hot_lab, context=Context(hot, hot_lab.geometry, h),
+                               settings=short, nperseg=1024, allow_saturation=True)  # fmt: skip
+    recorded = run.compensator.info["velocity_capacity"]
+    check = check_velocity(hot_lab, hot, hot_lab.geometry, h)
+    assert recorded["overridden"] is True and recorded["fits"] is False
+    assert recorded["demand_rms_m_s"] == pytest.approx(
+        dict(zip(check.actuators, check.demand_rms, strict=True)), rel=1e-12
+    )
+    # the override drove the saturating test (refused above with the table at rest)
+    assert hot_lab.time >= 6.0

@@ -153,7 +153,9 @@ def test_a_100_ms_silence_aborts_with_the_ramp(server, tmp_path):
         result = _run(proxy.url, tmp_path / "silence.h5", duration_s=3.0)
     finally:
         proxy.close()
-    rec = _check_ramped_abort(result, n_min=1000)
+    # the silence starts 1 s after the proxy does, start-up included: under load (a load
+    # average of 5 here) 967 samples preceded it
+    rec = _check_ramped_abort(result, n_min=900)
     assert "timeout" in result.outcome.extra["backend_error"] or "no sample" in (
         result.outcome.extra["backend_error"])  # fmt: skip
     # nothing before the fault is lost: the record is continuous up to the abort

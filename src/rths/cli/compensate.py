@@ -121,6 +121,12 @@ def compensate_command(
     backend_url: str = typer.Option(
         None, "--backend", help="Backend instead of [lab] backend: a name or udp://HOST:PORT."
     ),
+    force: bool = typer.Option(
+        False,
+        "--force",
+        help="Drive the tests even if their 3σ velocity exceeds the valves' capacity (the "
+        "table is then identified in saturation; recorded in compensation.json).",
+    ),
 ) -> None:
     """Design and verify the transfer-system compensator (LPIC + feedback).
 
@@ -162,7 +168,7 @@ def compensate_command(
     )
     rng = np.random.default_rng(lab_cfg.seed if seed is None else seed)
     folder.claim()
-    run, comparison, bound = _compensate(backend, context, c, rng, compare_flat, as_json)
+    run, comparison, bound = _compensate(backend, context, c, rng, compare_flat, as_json, force)
     comp_path = run.compensator.save(out / "compensator.json")
     result = run.summary()
     result["drive"] = "hybrid" if c.hybrid else "flat"
@@ -181,7 +187,7 @@ def compensate_command(
         _echo_result(result, bound, comparison, run, c, out)
 
 
-def _compensate(backend, context, c, rng, compare_flat: bool, quiet: bool):
+def _compensate(backend, context, c, rng, compare_flat: bool, quiet: bool, force: bool = False):
     """The compensation on the backend, with a progress bar unless ``quiet``:
     ``(run, flat-vs-hybrid comparison or None, tracking bounds at the gain limit)``."""
     from rths.cli._progress import ProgressDisplay
@@ -198,7 +204,7 @@ def _compensate(backend, context, c, rng, compare_flat: bool, quiet: bool):
             "rng": rng,
             "progress": progress,
         }
-        run = run_compensation(backend, **common)
+        run = run_compensation(backend, **common, allow_saturation=force)
         comparison = None
         if compare_flat:
             comparison = compare_identification_drives(backend, run, **common)

@@ -32,7 +32,7 @@ import numpy as np
 
 from rths.errors import ConfigError, RthsError, StabilityError
 from rths.lab.backend import Backend
-from rths.lab.capacity import require_velocity_capacity
+from rths.lab.capacity import check_velocity, require_velocity_capacity
 from rths.lab.tracking import (
     TrackingTest,
     drive_records,
@@ -275,6 +275,7 @@ def run_compensation(
     flat_rms: float = 0.02 * INCH,
     rng: np.random.Generator | None = None,
     progress: ProgressCallback | None = None,
+    allow_saturation: bool = False,
 ) -> CompensationRun:
     """Identify, fit, design, verify and iterate until ``targets`` or ``iterations``.
 
@@ -313,6 +314,10 @@ def run_compensation(
         Segment length of the tracking FRFs; RMS of a flat identification drive (m).
     progress : rths.progress.ProgressCallback, optional
         ``progress(stage, samples driven, total)`` of every tracking test.
+    allow_saturation : bool
+        Identify even when the test asks for more velocity than the valves deliver (the
+        operator's override, ``rths compensate --force``): the check is still made and
+        recorded in ``info["velocity_capacity"]`` with ``"overridden": True``.
 
     Raises
     ------
@@ -321,7 +326,8 @@ def run_compensation(
     FitError
         A plant that cannot be fitted.
     ConfigError
-        The test asks for more velocity than the backend's valves deliver (module notes).
+        The test asks for more velocity than the backend's valves deliver (module notes),
+        unless ``allow_saturation``.
     """
     from rths.io.config import CompensationConfig
 
@@ -362,7 +368,10 @@ def run_compensation(
     # identified in saturation (refused before anything moves)
     velocity = None
     if has_test:
-        velocity = require_velocity_capacity(backend, system, geometry, interface_height)
+        if allow_saturation:
+            velocity = check_velocity(backend, system, geometry, interface_height)
+        else:
+            velocity = require_velocity_capacity(backend, system, geometry, interface_height)
     unc = test(Compensator.identity(names, fs), "uncompensated")
     if noise is None:
         noise = _backend_floors(backend)
@@ -443,7 +452,8 @@ def run_compensation(
         "identification_rms_m": dict(zip(names, map(float, final.drive_rms), strict=True)),
     }
     if velocity is not None:
-        info["velocity_capacity"] = velocity.summary()
+        overridden = allow_saturation and not velocity.fits
+        info["velocity_capacity"] = {**velocity.summary(), "overridden": overridden}
     comp = Compensator(comp.names, comp.fs, comp.feedforward, comp.feedback_gain, comp.plants, info)
     design = Design(comp, design.choices, design.spectrum, design.options)
     return CompensationRun(comp, unc, final, history, len(history), met, design)
