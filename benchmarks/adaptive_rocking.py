@@ -1,0 +1,156 @@
+"""Which actuator, and which frequencies, carry a run's predicted resonance error.
+
+From a finished run of ``benchmarks/bench_adaptive.py`` and the in-run prediction
+(:func:`rths.report.run_report.tracking_prediction`, diagonal per-actuator tracking ``Â_i``
+with the stage drive as instrument), per resonance the error (dB and frequency % against
+the full-system reference, read with the run's estimator) with the run's tracking made
+ideal (``c_i = 1/Â_i``, so ``Â_i c_i = 1``) for one actuator at a time, everywhere, only
+within ``±WIDTH`` of the resonance, and only outside it. Then each actuator's ``Â`` at the
+reference's resonance and at the centre of the mode band the law used, and the adaptive
+run's final band coefficients against their trust bounds.
+
+Run: ``python benchmarks/adaptive_rocking.py CASE [CASE …] --records DIR [--mode adaptive]
+[--mode-index K]`` (K: which resonance, 0-based in frequency order; default each).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import bench_adaptive as B
+from adaptive_whatif import _window
+
+#: half width (fraction of the resonance frequency) of "inside the mode"
+WIDTH = 0.08
+
+
+def diagnose(name: str, records: Path, mode: str, which: list[int] | None) -> None:
+    from rths.analysis.drive_response import drive_response, interpolate_stack
+    from rths.analysis.modes import plane_modes
+    from rths.analysis.planning import blwn_psd, lateral_sum
+    from rths.analysis.run_window import comparison_nperseg
+    from rths.io.records import read_run
+    from rths.models.substructures import coupled_ground_force
+    from rths.report.run_report import (
+        MIN_DRIVE_SHARE,
+        actuator_tracking,
+        peak_near,
+        tracking_prediction,
+    )
+    from rths.rtloop.session import RTHSSession
+    from rths.signals.frf import estimate_frf
+    from rths.signals.spectral import auto_psd
+    from rths.transfer.above_band import tracking_band
+
+    case = B.CASES[name]
+    session = RTHSSession(B._config(B.case_dict(case, mass_scale=case.run_mass_scale,
+                                                adaptive=True)))  # fmt: skip
+    record = read_run(records / f"{name}-{mode}.h5")
+    fs, sl = record.fs, _window(session, record)
+    nperseg = comparison_nperseg(sl.stop - sl.start)
+    system, law = session.system, session.setup.adaptive
+    acts = list(session.setup.actuators)
+    na = len(acts)
+    stage = record.channel("stage")
+    S = lateral_sum(system, system.support_isolators.n)
+    ref = drive_response(stage, fs, lambda f: (S @ coupled_ground_force(system, f))[:, 0, 0],
+                         f_max=2 * max(system.band_hz[1], system.exciter.cutoff_hz))  # fmt: skip
+    modes = plane_modes(system, system.band_hz[1])
+    ex = system.exciter
+    # the prediction's own interpolation of the tracking (tracking_prediction)
+    fa, diag = actuator_tracking(record, session.setup, sl, nperseg)
+    _, p_drive = auto_psd(stage[sl], fs, nperseg=nperseg)
+    lo, hi = tracking_band(system)
+    inside = (fa >= lo) & (fa <= hi)
+    valid = (fa > 0) & (p_drive[:, 0] >= MIN_DRIVE_SHARE * np.median(p_drive[inside, 0]))
+
+    def a_hat(f):
+        return interpolate_stack(fa, diag, f, valid)
+
+    def errors(corrections):
+        y = tracking_prediction(session, record, sl, nperseg, corrections=corrections)
+        est = estimate_frf(stage[sl], np.column_stack([y[sl], ref[sl]]), fs, nperseg=nperseg)
+        t = np.abs(est.H[:, :, 0]) ** 2 * blwn_psd(est.freq, ex.rms, ex.cutoff_hz,
+                                                   ex.order)[:, None]  # fmt: skip
+        out, f_refs = np.zeros((len(corrections), len(modes), 2)), []
+        for i, m in enumerate(modes):
+            f_ref, v_ref = peak_near(est.freq, t[:, -1], m.freq_hz)
+            f_refs.append(f_ref)
+            for j in range(len(corrections)):
+                f_p, v_p = peak_near(est.freq, t[:, j], f_ref)
+                out[j, i] = 10 * np.log10(v_p / v_ref), 100 * (f_p - f_ref) / f_ref
+        return out, np.array(f_refs)
+
+    def ideal(mask_act, f0=None, where="all"):
+        m = np.asarray(mask_act, bool)
+
+        def c(f):
+            sel = np.ones(f.size, bool)
+            if f0 is not None:
+                near = np.abs(f / f0 - 1) <= WIDTH
+                sel = near if where == "in" else ~near
+            return np.where(m[None, :] & sel[:, None], 1 / a_hat(f), 1.0)
+
+        return c
+
+    one = np.ones(na, bool)
+    (_base,), f_refs = errors([ideal(np.zeros(na, bool))])
+    print(f"{name} ({mode} run): modes " + ", ".join(
+        f"{m.shape} {f:.2f} Hz" for m, f in zip(modes, f_refs, strict=True)))  # fmt: skip
+    print(f"  law's band centres {np.round(law.mode_hz, 2)} Hz, ±{law.settings.band_half_width:g};"
+          f" driven {dict(zip(acts, law.driven.tolist(), strict=True))}")  # fmt: skip
+    sd = np.array([np.std(record.channel(f"xd_{a}")[sl]) for a in acts])
+    print("  x_d RMS (mm) " + " ".join(f"{a} {1e3 * s:.3f}" for a, s in zip(acts, sd, strict=True)))
+    for k in which if which is not None else range(len(modes)):
+        f0 = f_refs[k]
+        labels, corr = ["measured", "all ideal"], [ideal(np.zeros(na, bool)), ideal(one)]
+        labels += [f"all ideal in ±{100 * WIDTH:g} %", f"all ideal outside ±{100 * WIDTH:g} %"]
+        corr += [ideal(one, f0, "in"), ideal(one, f0, "out")]
+        for i, a in enumerate(acts):
+            m = np.arange(na) == i
+            labels += [f"{a} ideal", f"{a} ideal in", f"{a} ideal outside"]
+            corr += [ideal(m), ideal(m, f0, "in"), ideal(m, f0, "out")]
+        E, _ = errors(corr)
+        print(f"  {modes[k].shape} {f0:.2f} Hz: error with the tracking made ideal (dB, %)")
+        for lab, e in zip(labels, E[:, k], strict=True):
+            print(f"    {lab:<28}{e[0]:+7.2f} dB {e[1]:+7.2f} %")
+        # the tracking at the reference's resonance and at the law's band centre
+        kb = int(np.argmin(np.abs(np.array(law.mode_hz) - f0))) if law.n_bands else None
+        fc = law.mode_hz[kb] if kb is not None else np.nan
+        at = a_hat(np.array([f0, fc]))
+        print(f"    Â at {f0:.2f} Hz (reference) and {fc:.2f} Hz (band {kb} centre):")
+        for i, a in enumerate(acts):
+            print(f"      {a}: {20 * np.log10(abs(at[0, i])):+6.2f} dB "
+                  f"{np.degrees(np.angle(at[0, i])):+6.2f}°   "
+                  f"{20 * np.log10(abs(at[1, i])):+6.2f} dB "
+                  f"{np.degrees(np.angle(at[1, i])):+6.2f}°")  # fmt: skip
+    if mode == "adaptive" and law.n_bands:
+        n_c = law.theta0.shape[1]
+        print("  final coefficients [θ0 θ1 θ2 | a_k b_k per band] (lo … hi):")
+        for i, a in enumerate(acts):
+            th = np.array([record.channel(f"theta_{a}_{j}")[-1] for j in range(n_c)])
+            at_bound = (np.isclose(th, law.lo[i], atol=1e-4) | np.isclose(th, law.hi[i],
+                        atol=1e-4))  # fmt: skip
+            print(f"    {a}: " + " ".join(f"{x:+.3f}{'*' if b else ''}"
+                                          for x, b in zip(th, at_bound, strict=True)))  # fmt: skip
+        print(f"    lo {np.round(law.lo[0], 3)}\n    hi {np.round(law.hi[0], 3)}  (* at a bound)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("cases", nargs="+")
+    ap.add_argument("--records", type=Path, default=Path("bench_adaptive_out"))
+    ap.add_argument("--mode", default="adaptive", choices=("fixed", "adaptive"))
+    ap.add_argument("--mode-index", type=int, action="append")
+    a = ap.parse_args()
+    for name in a.cases:
+        diagnose(name, a.records, a.mode, a.mode_index)
+
+
+if __name__ == "__main__":
+    main()
