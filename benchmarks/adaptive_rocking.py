@@ -7,10 +7,19 @@ the full-system reference, read with the run's estimator) with the run's trackin
 ideal (``c_i = 1/Â_i``, so ``Â_i c_i = 1``) for one actuator at a time, everywhere, only
 within ``±WIDTH`` of the resonance, and only outside it. Then each actuator's ``Â`` at the
 reference's resonance and at the centre of the mode band the law used, and the adaptive
-run's final band coefficients against their trust bounds.
+run's final band coefficients against their trust bounds. ``--readings`` instead prints how
+well the comparison's reading defines each resonance's frequency on the run's and the
+reference's transmissibility: the width of the reference's top within 0.25 dB and its
+half-power width (% of the frequency), how far the run's highest line stands above its
+value at the reference's peak line (dB), and the frequency error as read by the highest
+line (:func:`rths.report.run_report.peak_near`) and by a parabola in dB fitted over the
+top (the lines within 1 or 2 dB of the highest, least squares, unweighted or weighted by
+the height above that threshold), and the reference's own highest-line frequency read on
+the window's first half against its second (same segment length): the same linear filter of
+the same drive, so what it differs by is the reading's scatter alone.
 
 Run: ``python benchmarks/adaptive_rocking.py CASE [CASE …] --records DIR [--mode adaptive]
-[--mode-index K]`` (K: which resonance, 0-based in frequency order; default each).
+[--mode-index K] [--readings]`` (K: which resonance, 0-based in frequency order; default each).
 """
 
 from __future__ import annotations
@@ -27,6 +36,96 @@ from adaptive_whatif import _window
 
 #: half width (fraction of the resonance frequency) of "inside the mode"
 WIDTH = 0.08
+
+
+def fitted_peak(freq, psd, f0, drop: float, weighted: bool, rel: float = 0.05) -> float:
+    """Frequency (Hz) of the vertex of a parabola in dB fitted over the lines within
+    ``drop`` dB of the highest line in ``f0·(1 ± rel)`` (contiguous with it, or with
+    ``weighted`` every such line of the band, weighted by its height above the threshold);
+    the highest line's three-line vertex where that leaves three lines or fewer."""
+    from rths.analysis.run_window import search_half_width
+
+    half = search_half_width(f0, freq[1] - freq[0], rel)
+    sel = np.flatnonzero((freq >= f0 - half) & (freq <= f0 + half))
+    i = sel[np.argmax(psd[sel])]
+    y, df = 10 * np.log10(psd), freq[1] - freq[0]
+    den = y[i - 1] - 2 * y[i] + y[i + 1]
+    f3 = freq[i] + (float(np.clip(0.5 * (y[i - 1] - y[i + 1]) / den, -1, 1)) if den else 0.0) * df
+    lo, hi = i - 1, i + 1
+    while lo > sel[0] and y[lo - 1] >= y[i] - drop:
+        lo -= 1
+    while hi < sel[-1] and y[hi + 1] >= y[i] - drop:
+        hi += 1
+    if weighted:
+        top = sel[y[sel] >= y[i] - drop]
+        lo, hi = min(lo, top.min()), max(hi, top.max())
+    if hi - lo <= 2:
+        return f3
+    x, yy = (freq[lo : hi + 1] - freq[i]) / df, y[lo : hi + 1]
+    w = np.maximum(yy - (y[i] - drop), 0) + 1e-3 if weighted else np.ones_like(x)
+    c2, c1, _ = np.polyfit(x, yy, 2, w=np.sqrt(w))
+    return f3 if c2 >= 0 else freq[i] + float(np.clip(-c1 / (2 * c2), x[0], x[-1])) * df
+
+
+def readings(name: str, records: Path, mode: str) -> None:
+    """How well the reading defines each resonance's frequency (module notes)."""
+    from rths.analysis.drive_response import drive_response
+    from rths.analysis.modes import plane_modes
+    from rths.analysis.planning import blwn_psd, lateral_sum
+    from rths.analysis.run_window import comparison_nperseg
+    from rths.io.records import read_run
+    from rths.models.substructures import coupled_ground_force
+    from rths.report.run_report import _lateral_total, peak_near
+    from rths.rtloop.session import RTHSSession
+    from rths.signals.frf import estimate_frf
+
+    case = B.CASES[name]
+    session = RTHSSession(B._config(B.case_dict(case, mass_scale=case.run_mass_scale,
+                                                adaptive=mode == "adaptive")))  # fmt: skip
+    record = read_run(records / f"{name}-{mode}.h5")
+    fs, sl = record.fs, _window(session, record)
+    system, ex = session.system, session.system.exciter
+    stage = record.channel("stage")
+    S = lateral_sum(system, system.support_isolators.n)
+    ref = drive_response(stage, fs, lambda f: (S @ coupled_ground_force(system, f))[:, 0, 0],
+                         f_max=2 * max(system.band_hz[1], ex.cutoff_hz))  # fmt: skip
+    g = _lateral_total(record, "num_", system.support_isolators.n, np.asarray(ex.direction))
+    nperseg = comparison_nperseg(sl.stop - sl.start)
+    est = estimate_frf(stage[sl], np.column_stack([g[sl], ref[sl]]), fs, nperseg=nperseg)
+    f = est.freq
+    t = np.abs(est.H[:, :, 0]) ** 2 * blwn_psd(f, ex.rms, ex.cutoff_hz, ex.order)[:, None]
+    mid = (sl.start + sl.stop) // 2
+    halves = [estimate_frf(stage[a:b], ref[a:b, None], fs, nperseg=nperseg)
+              for a, b in ((sl.start, mid), (mid, sl.stop))]  # fmt: skip
+    th = [np.abs(h.H[:, 0, 0]) ** 2 for h in halves]
+    y = 10 * np.log10(t)
+
+    def width(i, drop):
+        lo, hi = i, i
+        while lo > 0 and y[lo - 1, 1] >= y[i, 1] - drop:
+            lo -= 1
+        while hi < len(f) - 1 and y[hi + 1, 1] >= y[i, 1] - drop:
+            hi += 1
+        return 100 * (f[hi] - f[lo]) / f[i]
+
+    readers = {"highest line": lambda p, f0: peak_near(f, p, f0)[0]}
+    for drop, wt in ((1.0, False), (1.0, True), (2.0, True)):
+        readers[f"{'w' if wt else ''}LS {drop:g} dB"] = (
+            lambda p, f0, d=drop, w=wt: fitted_peak(f, p, f0, d, w))  # fmt: skip
+    print(f"{name} ({mode} run): frequency readings (reference from the stage drive)")
+    print(f"  {'resonance':<22}{'f ref':>7}{'top 0.25 dB %':>14}{'3 dB %':>8}{'run dB':>8}"
+          + "".join(f"{k:>14}" for k in readers) + f"{'ref halves':>12}")  # fmt: skip
+    for m in plane_modes(system, system.band_hz[1]):
+        sel = np.flatnonzero(np.abs(f / m.freq_hz - 1) <= 0.05)
+        ir, ip = sel[np.argmax(t[sel, 1])], sel[np.argmax(t[sel, 0])]
+        errs = []
+        for rd in readers.values():
+            fr = rd(t[:, 1], m.freq_hz)
+            errs.append(100 * (rd(t[:, 0], fr) - fr) / fr)
+        f1, f2 = (peak_near(f, p, m.freq_hz)[0] for p in th)
+        errs.append(100 * (f2 - f1) / f1)
+        print(f"  {m.shape:<22}{f[ir]:7.2f}{width(ir, 0.25):14.2f}{width(ir, 3.0):8.1f}"
+              f"{y[ip, 0] - y[ir, 0]:8.2f}" + "".join(f"{e:+13.2f}%" for e in errs))  # fmt: skip
 
 
 def diagnose(name: str, records: Path, mode: str, which: list[int] | None) -> None:
@@ -147,9 +246,13 @@ def main() -> None:
     ap.add_argument("--records", type=Path, default=Path("bench_adaptive_out"))
     ap.add_argument("--mode", default="adaptive", choices=("fixed", "adaptive"))
     ap.add_argument("--mode-index", type=int, action="append")
+    ap.add_argument("--readings", action="store_true", help="the frequency readings only")
     a = ap.parse_args()
     for name in a.cases:
-        diagnose(name, a.records, a.mode, a.mode_index)
+        if a.readings:
+            readings(name, a.records, a.mode)
+        else:
+            diagnose(name, a.records, a.mode, a.mode_index)
 
 
 if __name__ == "__main__":
