@@ -31,8 +31,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import bench_adaptive as B
-from adaptive_whatif import _window
+from adaptive_whatif import load_case
 
 #: half width (fraction of the resonance frequency) of "inside the mode"
 WIDTH = 0.08
@@ -69,28 +68,15 @@ def fitted_peak(freq, psd, f0, drop: float, weighted: bool, rel: float = 0.05) -
 
 def readings(name: str, records: Path, mode: str) -> None:
     """How well the reading defines each resonance's frequency (module notes)."""
-    from rths.analysis.drive_response import drive_response
     from rths.analysis.modes import plane_modes
-    from rths.analysis.planning import blwn_psd, lateral_sum
-    from rths.analysis.run_window import comparison_nperseg
-    from rths.io.records import read_run
-    from rths.models.substructures import coupled_ground_force
+    from rths.analysis.planning import blwn_psd
     from rths.report.run_report import _lateral_total, peak_near
-    from rths.rtloop.session import RTHSSession
     from rths.signals.frf import estimate_frf
 
-    case = B.CASES[name]
-    session = RTHSSession(B._config(B.case_dict(case, mass_scale=case.run_mass_scale,
-                                                adaptive=mode == "adaptive")))  # fmt: skip
-    record = read_run(records / f"{name}-{mode}.h5")
-    fs, sl = record.fs, _window(session, record)
-    system, ex = session.system, session.system.exciter
-    stage = record.channel("stage")
-    S = lateral_sum(system, system.support_isolators.n)
-    ref = drive_response(stage, fs, lambda f: (S @ coupled_ground_force(system, f))[:, 0, 0],
-                         f_max=2 * max(system.band_hz[1], ex.cutoff_hz))  # fmt: skip
+    run = load_case(name, records, mode, adaptive=mode == "adaptive")
+    record, fs, sl, nperseg = run.record, run.fs, run.sl, run.nperseg
+    system, ex, stage, ref = run.system, run.system.exciter, run.stage, run.ref
     g = _lateral_total(record, "num_", system.support_isolators.n, np.asarray(ex.direction))
-    nperseg = comparison_nperseg(sl.stop - sl.start)
     est = estimate_frf(stage[sl], np.column_stack([g[sl], ref[sl]]), fs, nperseg=nperseg)
     f = est.freq
     t = np.abs(est.H[:, :, 0]) ** 2 * blwn_psd(f, ex.rms, ex.cutoff_hz, ex.order)[:, None]
@@ -129,36 +115,24 @@ def readings(name: str, records: Path, mode: str) -> None:
 
 
 def diagnose(name: str, records: Path, mode: str, which: list[int] | None) -> None:
-    from rths.analysis.drive_response import drive_response, interpolate_stack
+    from rths.analysis.drive_response import interpolate_stack
     from rths.analysis.modes import plane_modes
-    from rths.analysis.planning import blwn_psd, lateral_sum
-    from rths.analysis.run_window import comparison_nperseg
-    from rths.io.records import read_run
-    from rths.models.substructures import coupled_ground_force
+    from rths.analysis.planning import blwn_psd
     from rths.report.run_report import (
         MIN_DRIVE_SHARE,
         actuator_tracking,
         peak_near,
         tracking_prediction,
     )
-    from rths.rtloop.session import RTHSSession
     from rths.signals.frf import estimate_frf
     from rths.signals.spectral import auto_psd
     from rths.transfer.above_band import tracking_band
 
-    case = B.CASES[name]
-    session = RTHSSession(B._config(B.case_dict(case, mass_scale=case.run_mass_scale,
-                                                adaptive=True)))  # fmt: skip
-    record = read_run(records / f"{name}-{mode}.h5")
-    fs, sl = record.fs, _window(session, record)
-    nperseg = comparison_nperseg(sl.stop - sl.start)
-    system, law = session.system, session.setup.adaptive
+    run = load_case(name, records, mode)
+    session, record, fs, sl, nperseg = run.session, run.record, run.fs, run.sl, run.nperseg
+    system, law, stage, ref = run.system, run.session.setup.adaptive, run.stage, run.ref
     acts = list(session.setup.actuators)
     na = len(acts)
-    stage = record.channel("stage")
-    S = lateral_sum(system, system.support_isolators.n)
-    ref = drive_response(stage, fs, lambda f: (S @ coupled_ground_force(system, f))[:, 0, 0],
-                         f_max=2 * max(system.band_hz[1], system.exciter.cutoff_hz))  # fmt: skip
     modes = plane_modes(system, system.band_hz[1])
     ex = system.exciter
     # the prediction's own interpolation of the tracking (tracking_prediction)

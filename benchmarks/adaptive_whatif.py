@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -46,32 +47,48 @@ def _window(session, record) -> slice:
     return slice(n_up + round(cfg.run.settle_s * fs), n_end)
 
 
-def whatif(name: str, records: Path, mode: str) -> None:
-    from rths.analysis.drive_response import drive_response, interpolate_stack
-    from rths.analysis.modes import plane_modes
-    from rths.analysis.planning import blwn_psd, lateral_sum
+def load_case(name: str, records: Path, mode: str, adaptive: bool = True) -> SimpleNamespace:
+    """A recorded case run, read back: ``session`` (the case's config, ``adaptive`` law),
+    ``record`` (``records/NAME-MODE.h5``), ``fs``, the comparison window ``sl`` and its
+    ``nperseg``, ``system``, the ``stage`` drive and the full-system reference ``ref`` of the
+    total lateral ground force driven by it (N)."""
+    from rths.analysis.drive_response import drive_response
+    from rths.analysis.planning import lateral_sum
     from rths.analysis.run_window import comparison_nperseg
     from rths.io.records import read_run
     from rths.models.substructures import coupled_ground_force
-    from rths.report.run_report import actuator_tracking, peak_near, tracking_prediction
     from rths.rtloop.session import RTHSSession
-    from rths.signals.frf import estimate_frf
-    from rths.transfer.prefilter import prefilter_lowpass, prefilter_response
 
     case = B.CASES[name]
     session = RTHSSession(B._config(B.case_dict(case, mass_scale=case.run_mass_scale,
-                                                adaptive=True)))  # fmt: skip
+                                                adaptive=adaptive)))  # fmt: skip
     record = read_run(records / f"{name}-{mode}.h5")
     fs, sl = record.fs, _window(session, record)
-    nperseg = comparison_nperseg(sl.stop - sl.start)
-    system, law = session.system, session.setup.adaptive
-    acts = session.setup.actuators
-    na = len(acts)
-    lp = prefilter_lowpass(law.lowpass_hz, fs)
+    system = session.system
     stage = record.channel("stage")
     S = lateral_sum(system, system.support_isolators.n)
     ref = drive_response(stage, fs, lambda f: (S @ coupled_ground_force(system, f))[:, 0, 0],
                          f_max=2 * max(system.band_hz[1], system.exciter.cutoff_hz))  # fmt: skip
+    return SimpleNamespace(session=session, record=record, fs=fs, sl=sl,
+                           nperseg=comparison_nperseg(sl.stop - sl.start), system=system,
+                           stage=stage, ref=ref)  # fmt: skip
+
+
+def whatif(name: str, records: Path, mode: str) -> None:
+    from rths.analysis.drive_response import interpolate_stack
+    from rths.analysis.modes import plane_modes
+    from rths.analysis.planning import blwn_psd
+    from rths.report.run_report import actuator_tracking, peak_near, tracking_prediction
+    from rths.signals.frf import estimate_frf
+    from rths.transfer.prefilter import prefilter_lowpass, prefilter_response
+
+    run = load_case(name, records, mode)
+    session, record, fs, sl, nperseg = run.session, run.record, run.fs, run.sl, run.nperseg
+    system, law = run.system, session.setup.adaptive
+    stage, ref = run.stage, run.ref
+    acts = session.setup.actuators
+    na = len(acts)
+    lp = prefilter_lowpass(law.lowpass_hz, fs)
     modes = plane_modes(system, system.band_hz[1])
     ex = system.exciter
 
