@@ -147,3 +147,75 @@ class Proxy:
         self.thread.join(2)
         self.sock.close()
         self.up.close()
+
+
+class GappyHost:
+    """A host in a few lines of the protocol (``docs/protocol.md``) that answers each
+    ``SAMPLE k`` with ``command(k)`` at once, except the samples in ``silent`` (never
+    answered) and ``late`` (answered only together with the next sample answered, oldest
+    first: a host that stalled and caught up). :meth:`run` returns, per sample received,
+    its index, status word and values."""
+
+    def __init__(self, port: int, command, *, silent=(), late=(), session: int = 0x5A17):
+        from rths.lab.udp.protocol import HEADER_SIZE
+
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.connect(("127.0.0.1", port))
+        self.sock.settimeout(2.0)
+        self.command, self.session = command, session
+        self.silent, self.late = set(silent), set(late)
+        self._hs = HEADER_SIZE
+        self.table = None
+
+    def _send(self, msg: int, *, sample: int = 0, values=None) -> None:
+        import struct as _struct
+
+        from rths.lab.udp.protocol import json_datagram, pack_header
+
+        if msg == 1:  # HELLO
+            self.sock.send(json_datagram(msg, {"client": "gappy test host", "heartbeat_s": 0.2},
+                                         session=self.session))  # fmt: skip
+            return
+        vals = () if values is None else tuple(float(v) for v in values)
+        buf = bytearray(self._hs + 8 * len(vals))
+        pack_header(buf, msg, sample=sample, count=len(vals), session=self.session)
+        _struct.pack_into(f"<{len(vals)}d", buf, self._hs, *vals)
+        self.sock.send(buf)
+
+    def _recv(self):
+        from rths.lab.udp.protocol import parse_header
+
+        data = self.sock.recv(65536)
+        h, _ = parse_header(data, len(data))
+        return h, data
+
+    def run(self, n: int) -> list[tuple[int, int, tuple]]:
+        import json as _json
+        import struct as _struct
+
+        self._send(1)
+        h, data = self._recv()
+        assert h.type == 2, h  # WELCOME
+        self.table = _json.loads(data[self._hs :].decode())
+        self._send(6, sample=0)  # START 0
+        got, owed = [], []
+        while len(got) < n:
+            h, data = self._recv()
+            if h.type != 7:  # not a SAMPLE
+                continue
+            vals = _struct.unpack_from(f"<{h.count}d", data, self._hs)
+            got.append((h.sample, h.status, vals))
+            k = h.sample
+            if k in self.late:
+                owed.append(k)
+            elif k not in self.silent:
+                for j in owed:
+                    self._send(8, sample=j, values=self.command(j))
+                owed = []
+                self._send(8, sample=k, values=self.command(k))
+        self._send(10)  # STOP
+        self._send(12)  # BYE
+        return got
+
+    def close(self) -> None:
+        self.sock.close()

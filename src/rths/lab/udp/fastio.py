@@ -175,8 +175,11 @@ if _LIBC is not None:
     ):  # pragma: no cover - compiled
         """Receive the server's ``COMMAND`` datagrams of ``session`` from ``peer`` (a
         ``sockaddr`` of ``peer_len`` bytes): the one answering sample ``need`` goes into
-        ``fresh`` (``meta[1]`` = 1, ``meta[2]`` its host time), the others are counted in
-        ``counts`` (commands, duplicate, late, out of order, as the Python tick). Returns
+        ``fresh[0]`` (``meta[1]`` = 1, ``meta[2]`` its host time), the others are counted in
+        ``counts`` (commands, duplicate, late, out of order, as the Python tick); the newest
+        late one (answering a sample after ``last`` and before ``need``) goes into
+        ``fresh[1]``, its sample into ``meta[3]`` (the controller's predictor fits it; the
+        caller sets ``meta[3] = -1`` before). Returns
         :data:`RX_OK` when nothing more is there and either the command is in, ``wait`` is
         false or ``grace_end_ns`` passed; :data:`RX_DATAGRAM` with another datagram in
         the buffer (size ``meta[0]``, sender in the ``sockaddr`` of ``rx``) for the Python
@@ -221,7 +224,7 @@ if _LIBC is not None:
             s = i64[2]
             counts[0] += 1
             if s == need and meta[1] == 0:
-                fresh[:] = f64[6 : 6 + n_in]
+                fresh[0, :] = f64[6 : 6 + n_in]
                 meta[1] = 1
                 meta[2] = i64[3]
             elif s == need or s == last:
@@ -229,6 +232,9 @@ if _LIBC is not None:
             elif s < need:
                 if s > last:
                     counts[2] += 1
+                    if s > meta[3]:
+                        fresh[1, :] = f64[6 : 6 + n_in]
+                        meta[3] = s
                 else:
                     counts[3] += 1
             else:

@@ -715,9 +715,9 @@ class UdpBackend(Backend):
             self._last_values = values
             c = values[n_out + t.n_truth :]
             missed_before = self._ctrl_counters["commands_missed"]
-            for i, name in enumerate(CONTROLLER_COUNTERS):
+            for i, name in enumerate(t.counters):
                 self._ctrl_counters[name] = float(c[i])
-            if self._first_missed is None and c[1] > missed_before:
+            if self._first_missed is None and c[1] > missed_before:  # 1: commands_missed
                 self._first_missed = k
             if status & _TAKEN_OVER:
                 pause = (
@@ -848,7 +848,8 @@ class UdpBackend(Backend):
     def link_stats(self) -> dict:
         """Host counters (samples, lost, duplicate, out_of_order, late, stale, malformed,
         commands_sent, timeouts, max_consecutive_lost), the controller's
-        (:data:`~rths.lab.udp.protocol.CONTROLLER_COUNTERS`), the first sample whose command
+        (:data:`~rths.lab.udp.protocol.CONTROLLER_COUNTERS`, and any other the controller's
+        table lists; a counter it does not send stays 0), the first sample whose command
         the controller missed, the round trip and the clock offset."""
         return {
             "address": self.where,

@@ -25,8 +25,8 @@ offset type   field       meaning
 
 Values follow as little-endian float64. ``SAMPLE`` carries the outputs, then the truth
 values (:attr:`ChannelTable.truth`), then the controller's counters
-(:data:`CONTROLLER_COUNTERS`); ``COMMAND`` carries one value per input channel. Both
-sizes are fixed by the handshake's channel table.
+(:attr:`ChannelTable.counters`, by default :data:`CONTROLLER_COUNTERS`); ``COMMAND``
+carries one value per input channel. Both sizes are fixed by the handshake's channel table.
 """
 
 from __future__ import annotations
@@ -45,6 +45,7 @@ from rths.lab.backend import Backend, Channel
 from rths.transfer.kinematics import TableGeometry
 
 __all__ = [
+    "BASE_COUNTERS",
     "CONTROLLER_COUNTERS",
     "HEADER",
     "HEADER_SIZE",
@@ -99,21 +100,29 @@ class Status(enum.IntFlag):
     NEUTRAL = 4  #: every input is at zero
     WATCHDOG = 8  #: the last ramp was the watchdog's (the host went silent)
     ABORTED = 16  #: the last ramp was the host's ``ABORT``
-    COMMAND_MISSED = 32  #: this tick ran on a held command (the host's was not there)
+    COMMAND_MISSED = 32  #: this tick ran without the host's command (predicted or held)
     RIG_FAULT = 64  #: the rig's state went non-finite or an interlock tripped
     CLAMPED = 128  #: a command was clamped at its stroke
+    COMMAND_PREDICTED = 256  #: this tick ran on a command the controller extrapolated
 
 
-#: The controller's counters at the end of every ``SAMPLE`` (in this order).
-CONTROLLER_COUNTERS = (
+#: The counters a controller of this protocol's first release sends (a table without a
+#: ``counters`` entry sends exactly these).
+BASE_COUNTERS = (
     "commands",  # COMMAND datagrams received
-    "commands_missed",  # ticks that ran on a held command
+    "commands_missed",  # ticks that ran without their command (predicted or held)
     "commands_late",  # commands that arrived after the tick that needed them
     "commands_duplicate",  # the same command again
     "commands_out_of_order",  # a command older than one already received
     "ticks_late",  # its own clock: ticks that started more than one period late
     "watchdog_trips",  # ramps to neutral because the host went silent
     "lateness_max_us",  # its own clock: the latest tick start so far (µs)
+)
+#: The controller's counters at the end of every ``SAMPLE`` (in this order; the channel
+#: table's ``counters`` lists what a controller sends).
+CONTROLLER_COUNTERS = (
+    *BASE_COUNTERS,
+    "commands_predicted",  # of the missed ticks, those that ran on a predicted command
 )
 
 
@@ -249,6 +258,10 @@ class ChannelTable:
     session_timeout_s : an idle session with no datagram this long is dropped
     controller : a description of the controller (name, version, what it drives)
     clock : ``{"name": "monotonic", "boot_id": ...}`` of its timestamps
+    counters : the names of the counters at the end of each ``SAMPLE``, in order (a table
+        without them: :data:`BASE_COUNTERS`); they must begin with :data:`BASE_COUNTERS`
+    ride_through : what a tick without its command applies, e.g. ``{"predict_ticks": 10,
+        "order": 2, "window": 16}`` (``{}``: not said; informative, the host checks nothing)
     """
 
     fs: float
@@ -264,6 +277,8 @@ class ChannelTable:
     session_timeout_s: float = 2.0
     controller: str = ""
     clock: dict = field(default_factory=dict)
+    counters: tuple[str, ...] = CONTROLLER_COUNTERS
+    ride_through: dict = field(default_factory=dict)
 
     @property
     def n_truth(self) -> int:
@@ -272,7 +287,7 @@ class ChannelTable:
     @property
     def sample_values(self) -> int:
         """Values in a ``SAMPLE``: outputs, truth, controller counters."""
-        return len(self.outputs) + self.n_truth + len(CONTROLLER_COUNTERS)
+        return len(self.outputs) + self.n_truth + len(self.counters)
 
     @classmethod
     def of_backend(cls, backend: Backend, *, truth=(), **settings) -> ChannelTable:
@@ -312,6 +327,8 @@ class ChannelTable:
             "ramp_s": self.ramp_s,
             "session_timeout_s": self.session_timeout_s,
             "clock": dict(self.clock),
+            "counters": list(self.counters),
+            "ride_through": dict(self.ride_through),
         }
 
     @classmethod
@@ -335,6 +352,7 @@ class ChannelTable:
             truth = tuple((str(n), int(k)) for n, k in d.get("truth", []))
             height = float(d["interface_height"])
             settings = {k: float(d[k]) for k in ("watchdog_s", "ramp_s", "session_timeout_s")}
+            counters = tuple(str(c) for c in d.get("counters", BASE_COUNTERS))
         except (KeyError, TypeError, ValueError) as exc:
             raise BackendError(
                 f"malformed channel table ({type(exc).__name__}: {exc})", where=where
@@ -347,6 +365,11 @@ class ChannelTable:
             raise BackendError("bad interface height or timing settings", where=where)
         if any(k <= 0 for _, k in truth):
             raise BackendError(f"bad truth layout {truth}", where=where)
+        if counters[: len(BASE_COUNTERS)] != BASE_COUNTERS or len(set(counters)) != len(counters):
+            raise BackendError(
+                f"the counters {list(counters)} must begin with {list(BASE_COUNTERS)}, each once",
+                where=where,
+            )
         n = len(names)
         try:
             geometry = TableGeometry(
@@ -370,6 +393,8 @@ class ChannelTable:
             truth,
             controller=str(d.get("controller", "")),
             clock=dict(d.get("clock") or {}),
+            counters=counters,
+            ride_through=dict(d.get("ride_through") or {}),
             **settings,
         )
         table.check(where)

@@ -22,8 +22,11 @@ Per tick ``k`` (at ``t0 + (k − k0 − 1)/fs``; a tick that starts later than t
 grace restarts the schedule a period after itself, so the clock never bursts through ticks
 the host has had no time to answer): the datagrams that came in are handled; the
 command answering sample ``k − 1`` is used if it is there (the tick waits up to
-``command_grace`` of a period for it), else the previous command is held (``commands_missed``;
-one that comes later is ``commands_late``); the served backend's ``write_sample`` /
+``command_grace`` of a period for it); else the tick rides through (``commands_missed``;
+one that comes later is ``commands_late``): it applies the command extrapolated from the
+last ones received (:mod:`rths.lab.udp.predictor`, ``commands_predicted``), for at most
+``predict_ticks`` samples past the newest received, then holds the last one applied, until
+the watchdog ramps the table to neutral; the served backend's ``write_sample`` /
 ``read_sample`` advance the rig one interval; the ``SAMPLE`` of tick ``k`` goes out with
 the outputs, the truth values and the counters. Every state change is an event
 (:attr:`LabServer.events`, ``STATUS`` replies, the ``log`` callback).
@@ -44,6 +47,7 @@ import numpy as np
 from rths.errors import BackendError
 from rths.lab.backend import Backend
 from rths.lab.udp import fastio
+from rths.lab.udp.predictor import CommandPredictor
 from rths.lab.udp.protocol import (
     CONTROLLER_COUNTERS,
     HEADER,
@@ -83,6 +87,14 @@ class ServerSettings:
         hybrid test; a simulated rig then gives the same run however late the host is
     compiled_io : the commands of an IPv4 session are received by compiled code
         (:func:`rths.lab.udp.fastio.server_receive_commands`, where the platform has it)
+    predict_ticks : a tick without its command applies one extrapolated from the last
+        received, for at most this many samples past the newest received one, then holds
+        (None: 10 ms of samples; 0: always hold; never in lockstep, where a tick waits for
+        its command)
+    predict_order : degree of the least-squares polynomial
+        (:class:`~rths.lab.udp.predictor.CommandPredictor`)
+    predict_window : how many of the last received commands it fits (None: 16 ms of
+        samples, at least ``predict_order + 1``)
     """
 
     watchdog_s: float = 0.1
@@ -94,6 +106,9 @@ class ServerSettings:
     truth: tuple[tuple[str, int], ...] = (("pose", 6),)
     lockstep: bool = False
     compiled_io: bool = True
+    predict_ticks: int | None = None
+    predict_order: int = 2
+    predict_window: int | None = None
 
     def __post_init__(self):
         for name in ("watchdog_s", "ramp_s", "session_timeout_s", "start_timeout_s"):
@@ -103,6 +118,16 @@ class ServerSettings:
         if not 0 <= self.command_grace < 1 or not 0 <= self.spin_s < 0.1:
             raise BackendError(
                 "command_grace must be in [0, 1), spin_s in [0, 0.1) s", where="lab-server"
+            )
+        ticks = 0 if self.predict_ticks is None else self.predict_ticks
+        window = 256 if self.predict_window is None else self.predict_window
+        order = self.predict_order
+        if not (0 <= ticks <= 10_000 and 0 <= order <= 3 and order + 1 <= window <= 256):
+            raise BackendError(
+                "predict_ticks must be in [0, 10000], predict_order in [0, 3], predict_window "
+                f"in [predict_order + 1, 256]; got {self.predict_ticks}, {self.predict_order}, "
+                f"{self.predict_window}",
+                where="lab-server",
             )
 
 
@@ -133,6 +158,16 @@ class LabServer:
         self.backend = backend
         self.settings = settings or ServerSettings()
         s = self.settings
+        fs, n_in = float(backend.fs), len(backend.inputs)
+        window = s.predict_window or max(s.predict_order + 1, min(256, round(0.016 * fs)))
+        ticks = round(0.01 * fs) if s.predict_ticks is None else s.predict_ticks
+        self._predictor = CommandPredictor(
+            n_in,
+            order=s.predict_order,
+            window=window,
+            max_ticks=0 if s.lockstep else ticks,
+            limits=np.array([np.inf if c.limit is None else c.limit for c in backend.inputs]),
+        )
         self.table = ChannelTable.of_backend(
             backend,
             truth=s.truth,
@@ -141,6 +176,11 @@ class LabServer:
             session_timeout_s=s.session_timeout_s,
             controller=name,
             clock={"name": "monotonic", "boot_id": boot_id(), "lockstep": s.lockstep},
+            ride_through={
+                "predict_ticks": self._predictor.max_ticks,
+                "order": s.predict_order,
+                "window": self._predictor.window,
+            },
         )
         family = socket.AF_INET6 if ":" in host else socket.AF_INET
         self.sock = socket.socket(family, socket.SOCK_DGRAM)
@@ -162,7 +202,10 @@ class LabServer:
         n_in, n_out = len(self.table.inputs), len(self.table.outputs)
         self.dt_ns = 1e9 / self.table.fs
         self.cmd = np.zeros(n_in)
-        self._fresh = np.zeros(n_in)
+        # row 0: the command answering the sample a tick needs; row 1: the newest late one
+        self._fresh2 = np.zeros((2, n_in))
+        self._fresh = self._fresh2[0]
+        self._predicted = np.zeros(n_in)
         self._y = np.zeros(n_out)
         # the receive buffer, shared with the compiled receive (rths.lab.udp.fastio)
         self._rx = fastio.rx_buffers(MAX_DATAGRAM)
@@ -364,12 +407,15 @@ class LabServer:
         another datagram waits for :meth:`_recv` (left in the buffer, sender parsed)."""
         rx, meta, counts = self._rx, self._fmeta, self._fcounts
         meta[1] = int(have)
+        meta[3] = -1
         counts[:] = 0
         code = fastio.server_receive_commands(
             self.sock.fileno(), rx, self._peer_raw, 16 if self._peer is not None else -1,
             self._session, need, self._last_cmd_sample, len(self.table.inputs), grace_end,
-            self.state == "exchanging", self._fresh, meta, counts,
+            self.state == "exchanging", self._fresh2, meta, counts,
         )  # fmt: skip
+        if meta[3] >= 0:  # a late command: too late to apply, not to predict from
+            self._predictor.received(int(meta[3]), self._fresh2[1])
         if counts[0] or counts[3]:
             c = self.counters
             c["commands"] += int(counts[0])
@@ -515,10 +561,13 @@ class LabServer:
             return
         if self.state != "connected":
             return
-        self._status_bits &= ~(Status.WATCHDOG | Status.ABORTED | Status.COMMAND_MISSED)
+        self._status_bits &= ~(
+            Status.WATCHDOG | Status.ABORTED | Status.COMMAND_MISSED | Status.COMMAND_PREDICTED
+        )
         self.k0 = self.k = int(k0)
         self._last_cmd_sample = k0 - 1
         self._last_host_ns = 0
+        self._predictor.reset()
         self._armed_ns = time.perf_counter_ns()
         self.state = "armed"
         self._event("start", "exchange armed; the clock starts with the first command", k0)
@@ -528,6 +577,7 @@ class LabServer:
         if self.state != "armed" or h.sample != self.k0 or not self._take_command(h, n):
             return
         self.cmd[:] = self._fresh
+        self._predictor.received(h.sample, self.cmd)
         self._last_cmd_sample = h.sample
         self._last_cmd_ns = time.perf_counter_ns()
         self.k = self.k0 + 1
@@ -607,6 +657,7 @@ class LabServer:
                     self.counters["commands"] += 1
                     if h.sample > self._last_cmd_sample:
                         self.counters["commands_late"] += 1
+                        self._late_command(h, n)
                     else:
                         self.counters["commands_out_of_order"] += 1
                 else:
@@ -616,12 +667,19 @@ class LabServer:
         if self.state == "exchanging":
             if have:
                 self.cmd[:] = self._fresh
+                self._predictor.received(need, self.cmd)
                 self._last_cmd_sample = need
                 self._last_cmd_ns = start
-                self._status_bits &= ~Status.COMMAND_MISSED
+                self._status_bits &= ~(Status.COMMAND_MISSED | Status.COMMAND_PREDICTED)
             else:
                 self.counters["commands_missed"] += 1
                 self._status_bits |= Status.COMMAND_MISSED
+                if self._predictor.predict(need, self._predicted):
+                    self.cmd[:] = self._predicted  # ride through: extrapolated ...
+                    self.counters["commands_predicted"] += 1
+                    self._status_bits |= Status.COMMAND_PREDICTED
+                else:  # ... or, past predict_ticks, held
+                    self._status_bits &= ~Status.COMMAND_PREDICTED
                 silent = (
                     (time.perf_counter_ns() if s.lockstep else start) - self._last_cmd_ns
                 ) / 1e9
@@ -658,6 +716,15 @@ class LabServer:
             self.cmd[:] = 0.0
             self._event("neutral", "ramp done: every input at zero, holding", self.k)
             self.state = "connected" if self._session else "idle"
+
+    def _late_command(self, h, n: int) -> None:
+        """A command that came after the tick that needed it: kept for the predictor."""
+        n_in = len(self.table.inputs)
+        if h.count != n_in or n != HEADER_SIZE + 8 * n_in:
+            return
+        v = np.frombuffer(self._rbuf, "<f8", n_in, HEADER_SIZE)
+        if np.all(np.isfinite(v)):
+            self._predictor.received(h.sample, v)
 
     def _advance(self, t_sample: int) -> None:
         """One interval of the rig with ``self.cmd``, and the sample sent."""
