@@ -5,12 +5,16 @@
  * actuator "X1" on a uniaxial table, its displacement a first-order lag of the command
  * (time constant --tau), read back by an ideal LVDT. It owns the clock: once a host
  * STARTs an exchange it samples every 1/fs (absolute deadlines on CLOCK_MONOTONIC), sends
- * each tick's SAMPLE and applies the COMMAND that answers the previous one; a watchdog
- * ramps the command to neutral along a half cosine when the host goes silent.
+ * each tick's SAMPLE and applies the COMMAND that answers the previous one. A tick whose
+ * command is late rides through on a command extrapolated from the last ones received
+ * (least-squares polynomial, see "ride-through" below), for at most --predict-ticks samples,
+ * then holds; a watchdog ramps the command to neutral along a half cosine when the host
+ * goes silent.
  *
  * Build:  cc -std=c99 -O2 -Wall -Wextra -o rths_lab_controller rths_lab_controller.c -lm
  * Run:    ./rths_lab_controller --port 9000 [--fs 1024] [--tau 0.005] [--watchdog 0.1]
- *                               [--ramp 1.0]
+ *                               [--ramp 1.0] [--predict-ticks N] [--predict-order 2]
+ *                               [--predict-window N]
  * It prints "serving ... on udp://127.0.0.1:PORT (...)" once it listens (--port 0: any free
  * port), then one line per event. See README.md for porting it to a real-time target.
  */
@@ -35,15 +39,18 @@
 #define MAX_DATAGRAM 65000
 #define N_IN 1
 #define N_OUT 1
-#define N_COUNTERS 8
+#define N_COUNTERS 9
 #define PI 3.14159265358979323846
+#define STROKE 0.0762 /* m: the actuator's stroke, the command's limit */
+#define PRED_MAX_WINDOW 256
+#define PRED_MAX_ORDER 3
 
 enum { HELLO = 1, WELCOME, REFUSE, PING, PONG, START, SAMPLE, COMMAND, HEARTBEAT, STOP, ABORT,
        BYE, STATUS, STATUS_REPLY, DESCRIBE };
 enum { EXCHANGING = 1, RAMPING = 2, NEUTRAL = 4, WATCHDOG = 8, ABORTED = 16,
-       COMMAND_MISSED = 32 };
+       COMMAND_MISSED = 32, COMMAND_PREDICTED = 256 };
 enum { C_COMMANDS, C_MISSED, C_LATE, C_DUPLICATE, C_OUT_OF_ORDER, C_TICKS_LATE, C_WATCHDOG,
-       C_LATENESS_MAX_US };
+       C_LATENESS_MAX_US, C_PREDICTED };
 typedef enum { IDLE, CONNECTED, ARMED, EXCHANGE, RAMP } state_t;
 
 typedef struct {
@@ -87,6 +94,68 @@ static int unpack(const unsigned char *b, size_t n, header_t *h) {
     h->host_ns = (int64_t)get_u64(b + 24); h->ctrl_ns = (int64_t)get_u64(b + 32);
     h->count = get_u32(b + 40); h->session = get_u32(b + 44);
     return 0;
+}
+
+/* -- ride-through: the command predicted when the host's is late ------------------------
+ * Per channel, a polynomial of degree `order` in the sample index, fitted by least squares
+ * to the last `window` commands received (at their own sample indices; late ones count),
+ * evaluated at the sample whose command is missing; at most `max_ticks` past the newest
+ * received, clipped to the stroke. (The predictor of Nakashima's predictor-corrector
+ * scheme for real-time hybrid tests; docs/protocol.md, "A session".) */
+static struct {
+    int order, window, max_ticks, n, pos;
+    int64_t s[PRED_MAX_WINDOW];
+    double v[PRED_MAX_WINDOW][N_IN];
+} P;
+
+static void pred_reset(void) { P.n = P.pos = 0; }
+static void pred_received(int64_t sample, const double *v) {
+    if (P.n && sample <= P.s[(P.pos + P.window - 1) % P.window]) return;
+    P.s[P.pos] = sample;
+    for (int c = 0; c < N_IN; c++) P.v[P.pos][c] = v[c];
+    P.pos = (P.pos + 1) % P.window;
+    if (P.n < P.window) P.n++;
+}
+/* the prediction for `sample` into out[]; 0 (out untouched: hold) when it may not predict */
+static int pred_predict(int64_t sample, double *out, double limit) {
+    if (P.n == 0) return 0;
+    int64_t newest = P.s[(P.pos + P.window - 1) % P.window];
+    int64_t h = sample - newest;
+    if (h < 1 || h > P.max_ticks) return 0;
+    int p = P.order < P.n - 1 ? P.order : P.n - 1, m = p + 1;
+    double x[PRED_MAX_WINDOW], M[PRED_MAX_ORDER + 1][PRED_MAX_ORDER + 2];
+    for (int i = 0; i < P.n; i++)
+        x[i] = (double)(P.s[(P.pos + P.window - P.n + i) % P.window] - newest) / P.window;
+    /* normal equations (A^T A) z = a(t), t the target; the weights are w_i = A_i . z */
+    double t = (double)h / P.window, tj = 1.0;
+    for (int j = 0; j < m; j++, tj *= t) {
+        for (int k = 0; k < m; k++) {
+            double acc = 0.0;
+            for (int i = 0; i < P.n; i++) acc += pow(x[i], j + k);
+            M[j][k] = acc;
+        }
+        M[j][m] = tj;
+    }
+    for (int j = 0; j < m; j++) { /* Gauss-Jordan, partial pivoting */
+        int piv = j;
+        for (int r = j + 1; r < m; r++) if (fabs(M[r][j]) > fabs(M[piv][j])) piv = r;
+        if (fabs(M[piv][j]) < 1e-300) return 0;
+        for (int k = 0; k <= m; k++) { double tmp = M[j][k]; M[j][k] = M[piv][k]; M[piv][k] = tmp; }
+        for (int r = 0; r < m; r++) {
+            if (r == j) continue;
+            double f = M[r][j] / M[j][j];
+            for (int k = j; k <= m; k++) M[r][k] -= f * M[j][k];
+        }
+    }
+    double pred[N_IN] = {0};
+    for (int i = 0; i < P.n; i++) {
+        double w = 0.0, xj = 1.0;
+        for (int j = 0; j < m; j++, xj *= x[i]) w += xj * M[j][m] / M[j][j];
+        int slot = (P.pos + P.window - P.n + i) % P.window;
+        for (int c = 0; c < N_IN; c++) pred[c] += w * P.v[slot][c];
+    }
+    for (int c = 0; c < N_IN; c++) out[c] = fmax(-limit, fmin(limit, pred[c]));
+    return 1;
 }
 
 /* -- the controller ---------------------------------------------------------------------- */
@@ -143,8 +212,8 @@ static void send_json(int type, const char *json, const struct sockaddr_in *to, 
     send_to(b, HEADER_SIZE + n, to);
 }
 static void send_table(const struct sockaddr_in *to, uint32_t session) {
-    char j[4096];
-    const double stroke = 0.0762, lvdt_range = 0.1016;
+    char j[8192];
+    const double stroke = STROKE, lvdt_range = 0.1016;
     snprintf(j, sizeof j,
         "{\"protocol\": 1, \"controller\": \"rths lab-kit C99 reference (linear table, tau %g s)\", "
         "\"fs\": %.17g, \"io_delay\": 1, "
@@ -156,9 +225,13 @@ static void send_table(const struct sockaddr_in *to, uint32_t session) {
         "\"bases\": [[-1.0, 0.0, 0.0]], \"stroke\": [%.17g], \"dofs\": [0]}, "
         "\"interface_height\": 0.0, \"payload\": false, \"watchdog_s\": %.17g, "
         "\"ramp_s\": %.17g, \"session_timeout_s\": %.17g, "
-        "\"clock\": {\"name\": \"monotonic\", \"boot_id\": \"%s\"}}",
+        "\"clock\": {\"name\": \"monotonic\", \"boot_id\": \"%s\"}, "
+        "\"counters\": [\"commands\", \"commands_missed\", \"commands_late\", "
+        "\"commands_duplicate\", \"commands_out_of_order\", \"ticks_late\", "
+        "\"watchdog_trips\", \"lateness_max_us\", \"commands_predicted\"], "
+        "\"ride_through\": {\"predict_ticks\": %d, \"order\": %d, \"window\": %d}}",
         C.tau, C.fs, stroke, lvdt_range, stroke, C.watchdog_s, C.ramp_s, C.session_timeout_s,
-        C.boot_id);
+        C.boot_id, P.max_ticks, P.order, P.window);
     send_json(WELCOME, j, to, session);
 }
 static void send_sample(int64_t t_sample) {
@@ -227,8 +300,9 @@ static void handle(const unsigned char *b, size_t n, const struct sockaddr_in *f
     case START:
         if (C.state == ARMED && h.sample == C.k0) { send_sample(now_ns()); break; }
         if (C.state != CONNECTED) break;
-        C.status_bits &= ~(uint32_t)(WATCHDOG | ABORTED | COMMAND_MISSED);
+        C.status_bits &= ~(uint32_t)(WATCHDOG | ABORTED | COMMAND_MISSED | COMMAND_PREDICTED);
         C.k0 = C.k = h.sample; C.last_cmd_sample = h.sample - 1;
+        pred_reset();
         C.state = ARMED;
         event("start", "exchange armed");
         send_sample(now_ns());
@@ -240,12 +314,16 @@ static void handle(const unsigned char *b, size_t n, const struct sockaddr_in *f
         if (C.state == ARMED && h.sample == C.k0) {
             C.counters[C_COMMANDS] += 1;
             C.cmd = C.fresh = v; C.last_cmd_sample = h.sample; C.last_cmd_ns = now_ns();
+            pred_received(h.sample, &v);
             C.k = C.k0 + 1; C.state = EXCHANGE; C.t_next = now_ns();
         } else if (C.state == EXCHANGE) {
             C.counters[C_COMMANDS] += 1;
             if (h.sample == need && !*have) { C.fresh = v; *have = 1; }
             else if (h.sample == need || h.sample == C.last_cmd_sample) C.counters[C_DUPLICATE] += 1;
-            else if (h.sample < need && h.sample > C.last_cmd_sample) C.counters[C_LATE] += 1;
+            else if (h.sample < need && h.sample > C.last_cmd_sample) {
+                C.counters[C_LATE] += 1;
+                pred_received(h.sample, &v); /* too late to apply, not to predict from */
+            }
             else C.counters[C_OUT_OF_ORDER] += 1;
         }
         break;
@@ -303,10 +381,17 @@ static void tick(void) {
     if (C.state == EXCHANGE) {
         if (have) {
             C.cmd = C.fresh; C.last_cmd_sample = need; C.last_cmd_ns = start;
-            C.status_bits &= ~(uint32_t)COMMAND_MISSED;
+            pred_received(need, &C.cmd);
+            C.status_bits &= ~(uint32_t)(COMMAND_MISSED | COMMAND_PREDICTED);
         } else {
             C.counters[C_MISSED] += 1;
             C.status_bits |= COMMAND_MISSED;
+            if (pred_predict(need, &C.cmd, STROKE)) { /* ride through ... */
+                C.counters[C_PREDICTED] += 1;
+                C.status_bits |= COMMAND_PREDICTED;
+            } else { /* ... or, past predict_ticks, hold */
+                C.status_bits &= ~(uint32_t)COMMAND_PREDICTED;
+            }
             if ((start - C.last_cmd_ns) / 1e9 > C.watchdog_s) {
                 C.counters[C_WATCHDOG] += 1;
                 C.status_bits |= WATCHDOG;
@@ -349,6 +434,16 @@ int main(int argc, char **argv) {
     C.session_timeout_s = arg(argc, argv, "--session-timeout", 2.0);
     if (!(C.fs > 0 && C.tau > 0 && C.watchdog_s > 0 && C.ramp_s > 0) || port < 0 || port > 65535) {
         fprintf(stderr, "error: --fs, --tau, --watchdog, --ramp must be positive, --port 0-65535\n");
+        return 2;
+    }
+    /* ride-through: by default 10 ms of prediction from a fit over the last 16 ms */
+    P.order = (int)arg(argc, argv, "--predict-order", 2);
+    P.max_ticks = (int)arg(argc, argv, "--predict-ticks", round(0.01 * C.fs));
+    P.window = (int)arg(argc, argv, "--predict-window", fmax(P.order + 1, round(0.016 * C.fs)));
+    if (P.window > PRED_MAX_WINDOW) P.window = PRED_MAX_WINDOW;
+    if (P.order < 0 || P.order > PRED_MAX_ORDER || P.window < P.order + 1 || P.max_ticks < 0) {
+        fprintf(stderr, "error: --predict-order must be 0-3, --predict-window at least order + 1 "
+                "(at most 256), --predict-ticks 0 or more\n");
         return 2;
     }
     FILE *f = fopen("/proc/sys/kernel/random/boot_id", "r");

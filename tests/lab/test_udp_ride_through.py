@@ -10,12 +10,11 @@ with weights from ``numpy.polyfit`` (a second implementation of the least-square
 
 from __future__ import annotations
 
-import math
 import threading
 
 import numpy as np
 import pytest
-from udp_helpers import GappyHost
+from udp_helpers import GappyHost, remainder_bound
 
 from rths.lab.backend import Backend, Channel
 from rths.lab.udp.predictor import CommandPredictor
@@ -26,17 +25,8 @@ from rths.transfer.kinematics import TableGeometry
 A, F_HZ = 0.01, 5.0  # m, Hz: the host's command
 
 
-def _polyfit_weights(offsets: np.ndarray, target: float, order: int) -> np.ndarray:
-    """``w`` with ``û(target) = Σ w_i u_i`` of a degree-``order`` least-squares fit."""
-    eye = np.eye(len(offsets))
-    return np.array([np.polyval(np.polyfit(offsets, eye[i], order), target)
-                     for i in range(len(offsets))])  # fmt: skip
-
-
 def _bound(offsets, target, order, omega):
-    w = _polyfit_weights(np.asarray(offsets, float), float(target), order)
-    rem = np.abs(np.asarray(offsets, float) - target) ** (order + 1)
-    return A * omega ** (order + 1) / math.factorial(order + 1) * float(np.sum(np.abs(w) * rem))
+    return remainder_bound(offsets, target, order, omega, A)
 
 
 @pytest.mark.parametrize("order,window", [(2, 16), (3, 16), (1, 8), (2, 3)])

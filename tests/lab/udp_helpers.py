@@ -1,8 +1,10 @@
-"""A lab server in a child process (``rths lab-server``) for the UDP tests, and a UDP proxy
-that loses, duplicates, reorders or silences datagrams between host and server."""
+"""A lab server in a child process (``rths lab-server``) for the UDP tests, a UDP proxy
+that loses, duplicates, reorders or silences datagrams between host and server, a host that
+stalls (:class:`GappyHost`) and the ride-through's error bound (:func:`remainder_bound`)."""
 
 from __future__ import annotations
 
+import math
 import os
 import random
 import re
@@ -13,6 +15,8 @@ import sys
 import threading
 import time
 from pathlib import Path
+
+import numpy as np
 
 SRC = str(Path(__file__).resolve().parents[2] / "src")
 
@@ -219,3 +223,17 @@ class GappyHost:
 
     def close(self) -> None:
         self.sock.close()
+
+
+def remainder_bound(offsets, target, order: int, omega: float, amplitude: float) -> float:
+    """The largest error of a degree-``order`` least-squares extrapolation from samples at
+    ``offsets`` to ``target`` of ``amplitude · sin(omega · s + φ)`` (``omega`` in rad per
+    sample, any phase): ``A ω^(p+1)/(p+1)! Σ |w_i| |s_i − target|^(p+1)``, Taylor's
+    remainder at ``target`` carried by the fit's weights ``w`` (here from ``numpy.polyfit``,
+    a second implementation of the fit), which reproduce degree ``p`` exactly."""
+    x = np.asarray(offsets, float)
+    eye = np.eye(len(x))
+    w = np.array([np.polyval(np.polyfit(x, eye[i], order), float(target)) for i in range(len(x))])
+    rem = np.abs(x - target) ** (order + 1)
+    scale = amplitude * omega ** (order + 1) / math.factorial(order + 1)
+    return scale * float(np.sum(np.abs(w) * rem))
