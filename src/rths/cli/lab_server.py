@@ -4,6 +4,8 @@ The lab of CONFIG's ``[lab]`` section (the virtual lab, with the table the test'
 picks when the section names none, payload aboard) runs in this process on its own paced
 clock (:class:`rths.lab.udp.server.LabServer`); hosts reach it with ``--backend
 udp://HOST:PORT`` on ``identify``, ``compensate``, ``stability``, ``run`` and ``demo``.
+A tick whose command is late rides through on one extrapolated from the last received
+(``--predict-ticks``, ``--predict-order``; ``docs/protocol.md``).
 It prints one line once it answers (``serving ... on udp://HOST:PORT``; ``--port 0`` picks a
 free port), then one line per event (sessions, exchanges, watchdog trips, ramps). Ctrl-C or
 SIGTERM ramps a displaced table to neutral, then exits 0; a bad config or an address in use
@@ -51,6 +53,17 @@ def lab_server_command(
     lockstep: bool = typer.Option(
         False, "--lockstep", help="Each tick waits for the host's command (a slow hybrid test)."
     ),
+    predict_ticks: int = typer.Option(
+        None,
+        "--predict-ticks",
+        min=0,
+        max=10_000,
+        help="A tick without its command applies one extrapolated from the last received, "
+        "for at most this many samples, then holds (default 10 ms of samples; 0: hold).",
+    ),
+    predict_order: int = typer.Option(
+        2, "--predict-order", min=0, max=3, help="Degree of the extrapolating polynomial."
+    ),
 ) -> None:
     """Serve the lab of CONFIG over UDP on its own clock (a lab controller for --backend)."""
     from rths.errors import ConfigError
@@ -64,7 +77,12 @@ def lab_server_command(
     if lab_cfg.backend == "udp":
         raise ConfigError("a lab server serves a rig, not another UDP link", where="lab.backend")
     settings = ServerSettings(
-        watchdog_s=watchdog, ramp_s=ramp, session_timeout_s=session_timeout, lockstep=lockstep
+        watchdog_s=watchdog,
+        ramp_s=ramp,
+        session_timeout_s=session_timeout,
+        lockstep=lockstep,
+        predict_ticks=predict_ticks,
+        predict_order=predict_order,
     )
     backend = get_backend(lab_cfg.backend, config=lab_cfg, system=system)
 
@@ -87,11 +105,19 @@ def lab_server_command(
     h, p = server.address
     t = server.table
 
+    rt = t.ride_through
+    ride = (
+        "a late command held"
+        if not rt.get("predict_ticks")
+        else f"a late command predicted for up to {rt['predict_ticks']} samples"
+    )
+
     def ready_line(event: dict) -> None:
         if event["kind"] == "listen":
             print(
                 f"serving {name} on udp://{h}:{p} ({t.fs:g} Hz, {len(t.inputs)} inputs, "
-                f"{len(t.outputs)} outputs; watchdog {watchdog * 1e3:g} ms, ramp {ramp:g} s)",
+                f"{len(t.outputs)} outputs; watchdog {watchdog * 1e3:g} ms, ramp {ramp:g} s, "
+                f"{ride})",
                 flush=True,
             )
         log(event)
