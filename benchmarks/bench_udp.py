@@ -10,8 +10,9 @@
     loop on the last core, each ``SCHED_FIFO`` with memory locked), each with an unrelated
     CPU-bound process running: the host's lateness percentiles (from the controller's
     sampling to the host's step) and overruns (steps later than one period; the
-    controller then held a command), the controller's missed commands and its own late
-    ticks, printed side by side, with the overrun rate as a ratio to the plain run's.
+    controller then rode through on a predicted command, or held one), the controller's
+    missed and predicted commands and its own late ticks, printed side by side, with the
+    overrun rate as a ratio to the plain run's.
 
 (c) The floor: ``lab-kit/rt_floor.c`` built with the system compiler and run for
     ``--floor-seconds`` per mode at each rate (CPU-bound hogs running): what a C loop
@@ -149,6 +150,7 @@ def paced_run(fs: float, minutes: float, realtime: bool, tmp: Path) -> dict:
         "overruns": o.overruns,
         "overrun_pct": 100 * o.overruns / max(o.n_samples, 1),
         "commands_missed": cc.get("commands_missed"),
+        "commands_predicted": cc.get("commands_predicted", 0),
         "ctrl_ticks_late": cc.get("ticks_late"),
         "lost": link.get("lost"),
     }
@@ -202,8 +204,8 @@ def main(argv=None) -> int:
     print(f"  (COMMAND→SAMPLE includes the controller's period, {rt['period_us']:.1f} µs)")
     print(f"\npaced runs over UDP, {a.minutes:g} min each, a CPU-bound process running:")
     head = (f"{'fs':>6} {'mode':>9} {'samples':>9} {'p50 µs':>8} {'p99 µs':>8} {'p99.9 µs':>9}"
-            f" {'max µs':>9} {'overruns':>9} {'%':>8} {'missed':>7} {'ctrl late':>9}"
-            f" {'vs plain':>8}")  # fmt: skip
+            f" {'max µs':>9} {'overruns':>9} {'%':>8} {'missed':>7} {'predicted':>9}"
+            f" {'ctrl late':>9} {'vs plain':>8}")  # fmt: skip
     print(head)
     plain = {}
     for r in out["runs"]:
@@ -214,7 +216,8 @@ def main(argv=None) -> int:
         print(f"{r['fs']:6.0f} {'realtime' if r['realtime'] else 'plain':>9} {r['n']:9d} "
               f"{lat['p50']:8.1f} {lat['p99']:8.1f} {lat['p999']:9.1f} {lat['max']:9.1f} "
               f"{r['overruns']:9d} {r['overrun_pct']:8.4f} {r['commands_missed']:7.0f} "
-              f"{r['ctrl_ticks_late']:9.0f} {ratio:8.3f}")  # fmt: skip
+              f"{r['commands_predicted']:9.0f} {r['ctrl_ticks_late']:9.0f} "
+              f"{ratio:8.3f}")  # fmt: skip
         if r["aborted"]:
             print(f"       ({r['aborted']})")
         if r["realtime"] and r["granted"] and r["granted"]["refused"]:

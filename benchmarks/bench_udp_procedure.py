@@ -199,6 +199,14 @@ def main(argv=None) -> int:
             continue
         print(f"\nrun over UDP ({label}): {udp.get('outcome')}; lateness {udp.get('lateness_us')}"
               f", overruns {udp.get('overruns')}")  # fmt: skip
+        link = udp.get("link") or {}
+        cc = link.get("controller_counters") or {}
+        if link:
+            print(f"link: {link.get('samples')} samples, lost {link.get('lost')}, late "
+                  f"{link.get('late')}; controller: commands missed {cc.get('commands_missed')}"
+                  f" (predicted {cc.get('commands_predicted', 0)}, late "
+                  f"{cc.get('commands_late')}), late ticks {cc.get('ticks_late')}; the host's "
+                  f"longest pause {link.get('host_pause_max_ms', 0.0):.1f} ms")  # fmt: skip
         if udp.get("resonances") and off.get("resonances"):
             head = f"{'resonance':>24} {'f_ref Hz':>9} {'UDP dB':>8} {'offline dB':>10}"
             print(head + f" {'diff dB':>8}")
