@@ -176,3 +176,19 @@ def test_the_lab_server_applies_the_extrapolated_command_on_missed_ticks():
     assert counters["commands_predicted"] >= 32 + 7 + 12
     assert counters["commands_missed"] >= counters["commands_predicted"] + 8
     assert counters["commands_late"] >= 12
+
+
+def test_the_channel_table_says_which_counters_a_sample_carries():
+    from rths.errors import BackendError
+    from rths.lab.udp.protocol import BASE_COUNTERS, ChannelTable
+
+    rig = RecordingTable(1024.0)
+    d = ChannelTable.of_backend(rig).to_dict()
+    assert d["counters"] == list(CONTROLLER_COUNTERS) and CONTROLLER_COUNTERS[:8] == BASE_COUNTERS
+    assert ChannelTable.from_dict(d, "here").sample_values == 1 + 9
+    del d["counters"]  # a controller of the first release: the eight base counters
+    t = ChannelTable.from_dict(d, "here")
+    assert t.counters == BASE_COUNTERS and t.sample_values == 1 + 8
+    d["counters"] = ["commands_predicted", *BASE_COUNTERS]
+    with pytest.raises(BackendError, match="must begin with"):
+        ChannelTable.from_dict(d, "here")
