@@ -169,7 +169,7 @@ static struct {
     double x, cmd, fresh, ramp_from;   /* table displacement, command applied, received */
     long ramp_i, ramp_n;
     int64_t k, k0, last_cmd_sample;
-    int64_t t_next, last_cmd_ns, heard_ns;
+    int64_t t_next, last_cmd_ns, heard_ns, silent_ticks;
     uint32_t status_bits;
     double counters[N_COUNTERS];
     char boot_id[64];
@@ -315,6 +315,7 @@ static void handle(const unsigned char *b, size_t n, const struct sockaddr_in *f
             C.counters[C_COMMANDS] += 1;
             C.cmd = C.fresh = v; C.last_cmd_sample = h.sample; C.last_cmd_ns = now_ns();
             pred_received(h.sample, &v);
+            C.silent_ticks = 0;
             C.k = C.k0 + 1; C.state = EXCHANGE; C.t_next = now_ns();
         } else if (C.state == EXCHANGE) {
             C.counters[C_COMMANDS] += 1;
@@ -381,6 +382,7 @@ static void tick(void) {
     if (C.state == EXCHANGE) {
         if (have) {
             C.cmd = C.fresh; C.last_cmd_sample = need; C.last_cmd_ns = start;
+            C.silent_ticks = 0;
             pred_received(need, &C.cmd);
             C.status_bits &= ~(uint32_t)(COMMAND_MISSED | COMMAND_PREDICTED);
         } else {
@@ -392,7 +394,9 @@ static void tick(void) {
             } else { /* ... or, past predict_ticks, hold */
                 C.status_bits &= ~(uint32_t)COMMAND_PREDICTED;
             }
-            if ((start - C.last_cmd_ns) / 1e9 > C.watchdog_s) {
+            /* the host's silence counted in ticks of this clock: a stall of the controller
+             * itself is one late tick (the schedule restarts after it), not the host's */
+            if (++C.silent_ticks / C.fs > C.watchdog_s) {
                 C.counters[C_WATCHDOG] += 1;
                 C.status_bits |= WATCHDOG;
                 begin_ramp("watchdog: no command from the host");

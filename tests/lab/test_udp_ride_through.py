@@ -11,6 +11,7 @@ with weights from ``numpy.polyfit`` (a second implementation of the least-square
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -78,11 +79,12 @@ class RecordingTable(Backend):
 
     name = "recording"
 
-    def __init__(self, fs: float):
+    def __init__(self, fs: float, stall: tuple[int, float] | None = None):
         super().__init__()
         self._fs = fs
         self.applied: list[float] = []
         self._u = 0.0
+        self._stall = stall  # (write number, seconds): the controller's process stalls
 
     inputs = property(lambda self: (Channel("X1", "m", "command", 0.0762),))
     outputs = property(lambda self: (Channel("X1", "m", "lvdt", 0.1016),))
@@ -102,6 +104,8 @@ class RecordingTable(Backend):
     def write_sample(self, inputs):
         self._u = float(self.validate_inputs(inputs)[0])
         self.applied.append(self._u)
+        if self._stall is not None and len(self.applied) == self._stall[0]:
+            time.sleep(self._stall[1])
 
     def read_sample(self):
         return np.array([self._u])
@@ -192,3 +196,29 @@ def test_the_channel_table_says_which_counters_a_sample_carries():
     d["counters"] = ["commands_predicted", *BASE_COUNTERS]
     with pytest.raises(BackendError, match="must begin with"):
         ChannelTable.from_dict(d, "here")
+
+
+def test_a_stall_of_the_controller_itself_is_not_the_hosts_silence():
+    """The machine stalls both at once: the host answers sample 299 0.36 s late while the
+    controller's own process stalls 0.35 s in tick 300. Its watchdog (0.1 s) counts the
+    host's silence in its own ticks (a few here), not the 0.35 s of wall time since the
+    last command (which tripped it before)."""
+    fs, n = 500.0, 500
+    rig = RecordingTable(fs, stall=(302, 0.35))  # write 302: tick 300 (priming, START first)
+    server = LabServer(rig, settings=ServerSettings(truth=()))
+    thread = threading.Thread(target=server.serve, daemon=True)
+    thread.start()
+    assert server.ready.wait(30)
+    host = GappyHost(server.address[1], lambda s: [1e-3], stall={299: 0.36})
+    try:
+        got = host.run(n)
+    finally:
+        host.close()
+        server.stop()
+        thread.join(10)
+    counters = dict(zip(CONTROLLER_COUNTERS, got[-1][2][-len(CONTROLLER_COUNTERS) :],
+                        strict=True))  # fmt: skip
+    assert [k for k, _, _ in got] == list(range(n))
+    assert not any(st & (Status.WATCHDOG | Status.RAMPING) for _, st, _ in got)
+    assert counters["watchdog_trips"] == 0 and 2 <= counters["commands_missed"] < 50
+    assert counters["lateness_max_us"] > 0.3e6  # the controller's own stall, seen

@@ -157,17 +157,19 @@ class GappyHost:
     """A host in a few lines of the protocol (``docs/protocol.md``) that answers each
     ``SAMPLE k`` with ``command(k)`` at once, except the samples in ``silent`` (never
     answered) and ``late`` (answered only together with the next sample answered, oldest
-    first: a host that stalled and caught up). :meth:`run` returns, per sample received,
-    its index, status word and values."""
+    first: a host that stalled and caught up); ``stall`` ``{k: seconds}`` sleeps before
+    answering sample ``k``. :meth:`run` returns, per sample received, its index, status
+    word and values."""
 
-    def __init__(self, port: int, command, *, silent=(), late=(), session: int = 0x5A17):
+    def __init__(self, port: int, command, *, silent=(), late=(), stall=None,
+                 session: int = 0x5A17):  # fmt: skip
         from rths.lab.udp.protocol import HEADER_SIZE
 
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.connect(("127.0.0.1", port))
         self.sock.settimeout(2.0)
         self.command, self.session = command, session
-        self.silent, self.late = set(silent), set(late)
+        self.silent, self.late, self.stall = set(silent), set(late), dict(stall or {})
         self._hs = HEADER_SIZE
         self.table = None
 
@@ -210,6 +212,8 @@ class GappyHost:
             vals = _struct.unpack_from(f"<{h.count}d", data, self._hs)
             got.append((h.sample, h.status, vals))
             k = h.sample
+            if k in self.stall:
+                time.sleep(self.stall[k])
             if k in self.late:
                 owed.append(k)
             elif k not in self.silent:

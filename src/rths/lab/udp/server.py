@@ -13,8 +13,10 @@ it arrives, so a host loading code costs no deadlines) → ``exchanging`` → ``
 over ``ramp_s`` on its own clock and then holds neutral; it starts when
 
 - the host sends ``ABORT`` (it gave up after a fault), or ``BYE`` with the table displaced;
-- the watchdog trips: no command for ``watchdog_s`` while exchanging (the host is dead,
-  stalled or cut off);
+- the watchdog trips: no command for ``watchdog_s`` of its own clock while exchanging
+  (``watchdog_s · fs`` consecutive ticks without one: the host is dead, stalled or cut off;
+  a stall of the controller's own process is one late tick, not the host's silence; in
+  lockstep, ``watchdog_s`` of wall time);
 - a connected session sends nothing for ``session_timeout_s`` with the table displaced;
 - the served rig's state goes non-finite (``RIG_FAULT``), or the server is asked to stop.
 
@@ -74,7 +76,8 @@ class ServerSettings:
 
     Attributes
     ----------
-    watchdog_s : no command this long while exchanging → ramp to neutral (s)
+    watchdog_s : no command this long while exchanging → ramp to neutral (s): as
+        ``watchdog_s · fs`` consecutive ticks without a command (in lockstep: wall time)
     ramp_s : duration of the controller's own ramp to neutral (s)
     session_timeout_s : a connected host that sends nothing this long is dropped (s)
     start_timeout_s : after ``START``, wait this long for the first command (s)
@@ -228,6 +231,7 @@ class LabServer:
         self.ready = threading.Event()
         self.k = self.k0 = 0
         self._heard_ns = self._armed_ns = self._last_cmd_ns = 0
+        self._silent_ticks = 0  # consecutive ticks without their command
         self._last_cmd_sample = -1
         self._last_host_ns = 0
         self._schedule_from(0)
@@ -580,6 +584,7 @@ class LabServer:
         self._predictor.received(h.sample, self.cmd)
         self._last_cmd_sample = h.sample
         self._last_cmd_ns = time.perf_counter_ns()
+        self._silent_ticks = 0
         self.k = self.k0 + 1
         self._schedule_from(time.perf_counter_ns())
         self.state = "exchanging"
@@ -670,6 +675,7 @@ class LabServer:
                 self._predictor.received(need, self.cmd)
                 self._last_cmd_sample = need
                 self._last_cmd_ns = start
+                self._silent_ticks = 0
                 self._status_bits &= ~(Status.COMMAND_MISSED | Status.COMMAND_PREDICTED)
             else:
                 self.counters["commands_missed"] += 1
@@ -680,14 +686,20 @@ class LabServer:
                     self._status_bits |= Status.COMMAND_PREDICTED
                 else:  # ... or, past predict_ticks, held
                     self._status_bits &= ~Status.COMMAND_PREDICTED
+                self._silent_ticks += 1
+                # the host's silence on the controller's own clock: ticks without a command
+                # (a stall of this process is one late tick, and the schedule restarts after
+                # it); in lockstep each tick waited for its command on the wall clock
                 silent = (
-                    (time.perf_counter_ns() if s.lockstep else start) - self._last_cmd_ns
-                ) / 1e9
+                    (time.perf_counter_ns() - self._last_cmd_ns) / 1e9
+                    if s.lockstep
+                    else self._silent_ticks / self.table.fs
+                )
                 if silent > s.watchdog_s:
                     self.counters["watchdog_trips"] += 1
                     self._status_bits |= Status.WATCHDOG
                     self._begin_ramp(
-                        f"watchdog: no command for {silent * 1e3:.1f} ms "
+                        f"watchdog: no command for {silent * 1e3:.1f} ms of its clock "
                         f"(limit {s.watchdog_s * 1e3:g} ms)",
                         self.k,
                     )
