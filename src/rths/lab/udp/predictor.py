@@ -22,7 +22,8 @@ with ``x = (s − s_newest)/window``. The weights reproduce every polynomial of 
 weights carry to the prediction).
 ``window > order + 1`` averages the converter noise and the host's high-frequency content
 instead of amplifying it (a cubic through the last four points multiplies white noise by
-~450 seven samples ahead; a quadratic least-squares fit over sixteen by ~4).
+~450 seven samples ahead; a quadratic least-squares fit over sixteen by ~2.6, and by
+~3.9 ten ahead).
 
 At most ``max_ticks`` consecutive samples are predicted past the newest received command;
 after that the last predicted value is held (and the controller's watchdog ramps the table
