@@ -443,9 +443,10 @@ int main(int argc, char **argv) {
     /* ride-through: by default 10 ms of prediction from a fit over the last 16 ms */
     P.order = (int)arg(argc, argv, "--predict-order", 2);
     P.max_ticks = (int)arg(argc, argv, "--predict-ticks", round(0.01 * C.fs));
-    P.window = (int)arg(argc, argv, "--predict-window", fmax(P.order + 1, round(0.016 * C.fs)));
-    if (P.window > PRED_MAX_WINDOW) P.window = PRED_MAX_WINDOW;
-    if (P.order < 0 || P.order > PRED_MAX_ORDER || P.window < P.order + 1 || P.max_ticks < 0) {
+    P.window = (int)arg(argc, argv, "--predict-window",
+                        fmin(PRED_MAX_WINDOW, fmax(P.order + 1, round(0.016 * C.fs))));
+    if (P.order < 0 || P.order > PRED_MAX_ORDER || P.window < P.order + 1
+        || P.window > PRED_MAX_WINDOW || P.max_ticks < 0) {
         fprintf(stderr, "error: --predict-order must be 0-3, --predict-window at least order + 1 "
                 "(at most 256), --predict-ticks 0 or more\n");
         return 2;

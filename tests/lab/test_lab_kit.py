@@ -145,8 +145,8 @@ def test_the_kit_rides_through_a_late_host_on_the_extrapolated_command(kit):
     checked = 0
     for gap in (silent, long):
         g0 = min(gap)
-        if unplanned & set(range(g0 - 16, g0)):
-            continue  # another gap in its history: a different fit
+        if unplanned & {*range(g0 - 16, g0), max(gap) + 1}:
+            continue  # another gap in its history or at its end: a different fit
         err, held = [], []
         for s in sorted(gap):
             h = s - (g0 - 1)

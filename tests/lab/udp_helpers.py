@@ -4,12 +4,14 @@ stalls (:class:`GappyHost`) and the ride-through's error bound (:func:`remainder
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import random
 import re
 import select
 import socket
+import struct
 import subprocess
 import sys
 import threading
@@ -17,6 +19,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from rths.lab.udp.protocol import HEADER_SIZE, json_datagram, pack_header, parse_header
 
 SRC = str(Path(__file__).resolve().parents[2] / "src")
 
@@ -163,53 +167,41 @@ class GappyHost:
 
     def __init__(self, port: int, command, *, silent=(), late=(), stall=None,
                  session: int = 0x5A17):  # fmt: skip
-        from rths.lab.udp.protocol import HEADER_SIZE
-
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.connect(("127.0.0.1", port))
         self.sock.settimeout(2.0)
         self.command, self.session = command, session
         self.silent, self.late, self.stall = set(silent), set(late), dict(stall or {})
-        self._hs = HEADER_SIZE
         self.table = None
 
     def _send(self, msg: int, *, sample: int = 0, values=None) -> None:
-        import struct as _struct
-
-        from rths.lab.udp.protocol import json_datagram, pack_header
-
         if msg == 1:  # HELLO
             self.sock.send(json_datagram(msg, {"client": "gappy test host", "heartbeat_s": 0.2},
                                          session=self.session))  # fmt: skip
             return
         vals = () if values is None else tuple(float(v) for v in values)
-        buf = bytearray(self._hs + 8 * len(vals))
+        buf = bytearray(HEADER_SIZE + 8 * len(vals))
         pack_header(buf, msg, sample=sample, count=len(vals), session=self.session)
-        _struct.pack_into(f"<{len(vals)}d", buf, self._hs, *vals)
+        struct.pack_into(f"<{len(vals)}d", buf, HEADER_SIZE, *vals)
         self.sock.send(buf)
 
     def _recv(self):
-        from rths.lab.udp.protocol import parse_header
-
         data = self.sock.recv(65536)
         h, _ = parse_header(data, len(data))
         return h, data
 
     def run(self, n: int) -> list[tuple[int, int, tuple]]:
-        import json as _json
-        import struct as _struct
-
         self._send(1)
         h, data = self._recv()
         assert h.type == 2, h  # WELCOME
-        self.table = _json.loads(data[self._hs :].decode())
+        self.table = json.loads(data[HEADER_SIZE:].decode())
         self._send(6, sample=0)  # START 0
         got, owed = [], []
         while len(got) < n:
             h, data = self._recv()
             if h.type != 7:  # not a SAMPLE
                 continue
-            vals = _struct.unpack_from(f"<{h.count}d", data, self._hs)
+            vals = struct.unpack_from(f"<{h.count}d", data, HEADER_SIZE)
             got.append((h.sample, h.status, vals))
             k = h.sample
             if k in self.stall:

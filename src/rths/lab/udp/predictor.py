@@ -34,8 +34,7 @@ from __future__ import annotations
 
 import numpy as np
 
-# the link's own plumbing (rths.lab.udp.server), not a public API of the lab layer
-__all__: list[str] = []
+__all__ = ["CommandPredictor"]
 
 
 class CommandPredictor:
