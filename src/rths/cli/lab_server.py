@@ -53,7 +53,7 @@ def lab_server_command(
     lockstep: bool = typer.Option(
         False, "--lockstep", help="Each tick waits for the host's command (a slow hybrid test)."
     ),
-    predict_ticks: int = typer.Option(
+    predict_ticks: int | None = typer.Option(
         None,
         "--predict-ticks",
         min=0,
