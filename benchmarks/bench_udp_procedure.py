@@ -98,8 +98,16 @@ def rths(*args: str) -> tuple[int, float, str, str]:
 
 
 def _json_tail(text: str) -> dict:
+    """The run's ``--json`` summary, with the link's counts from the summary.json beside
+    its record (``rths run --json`` prints a short summary without them)."""
     start = text.find("{")
-    return json.loads(text[start:]) if start >= 0 else {}
+    out = json.loads(text[start:]) if start >= 0 else {}
+    record = out.get("record")
+    if record and "link" not in out:
+        full = Path(record).with_name("summary.json")
+        if full.is_file():
+            out["link"] = json.loads(full.read_text(encoding="utf-8")).get("link")
+    return out
 
 
 def main(argv=None) -> int:
