@@ -98,8 +98,16 @@ def rths(*args: str) -> tuple[int, float, str, str]:
 
 
 def _json_tail(text: str) -> dict:
+    """The run's ``--json`` summary, with the link's counts from the summary.json beside
+    its record (``rths run --json`` prints a short summary without them)."""
     start = text.find("{")
-    return json.loads(text[start:]) if start >= 0 else {}
+    out = json.loads(text[start:]) if start >= 0 else {}
+    record = out.get("record")
+    if record and "link" not in out:
+        full = Path(record).with_name("summary.json")
+        if full.is_file():
+            out["link"] = json.loads(full.read_text(encoding="utf-8")).get("link")
+    return out
 
 
 def main(argv=None) -> int:
@@ -199,6 +207,14 @@ def main(argv=None) -> int:
             continue
         print(f"\nrun over UDP ({label}): {udp.get('outcome')}; lateness {udp.get('lateness_us')}"
               f", overruns {udp.get('overruns')}")  # fmt: skip
+        link = udp.get("link") or {}
+        cc = link.get("controller_counters") or {}
+        if link:
+            print(f"link: {link.get('samples')} samples, lost {link.get('lost')}, late "
+                  f"{link.get('late')}; controller: commands missed {cc.get('commands_missed')}"
+                  f" (predicted {cc.get('commands_predicted', 0)}, late "
+                  f"{cc.get('commands_late')}), late ticks {cc.get('ticks_late')}; the host's "
+                  f"longest pause {link.get('host_pause_max_ms', 0.0):.1f} ms")  # fmt: skip
         if udp.get("resonances") and off.get("resonances"):
             head = f"{'resonance':>24} {'f_ref Hz':>9} {'UDP dB':>8} {'offline dB':>10}"
             print(head + f" {'diff dB':>8}")

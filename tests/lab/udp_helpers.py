@@ -1,18 +1,26 @@
-"""A lab server in a child process (``rths lab-server``) for the UDP tests, and a UDP proxy
-that loses, duplicates, reorders or silences datagrams between host and server."""
+"""A lab server in a child process (``rths lab-server``) for the UDP tests, a UDP proxy
+that loses, duplicates, reorders or silences datagrams between host and server, a host that
+stalls (:class:`GappyHost`) and the ride-through's error bound (:func:`remainder_bound`)."""
 
 from __future__ import annotations
 
+import json
+import math
 import os
 import random
 import re
 import select
 import socket
+import struct
 import subprocess
 import sys
 import threading
 import time
 from pathlib import Path
+
+import numpy as np
+
+from rths.lab.udp.protocol import HEADER_SIZE, json_datagram, pack_header, parse_header
 
 SRC = str(Path(__file__).resolve().parents[2] / "src")
 
@@ -147,3 +155,81 @@ class Proxy:
         self.thread.join(2)
         self.sock.close()
         self.up.close()
+
+
+class GappyHost:
+    """A host in a few lines of the protocol (``docs/protocol.md``) that answers each
+    ``SAMPLE k`` with ``command(k)`` at once, except the samples in ``silent`` (never
+    answered) and ``late`` (answered only together with the next sample answered, oldest
+    first: a host that stalled and caught up); ``stall`` ``{k: seconds}`` sleeps before
+    answering sample ``k``. :meth:`run` returns, per sample received, its index, status
+    word and values."""
+
+    def __init__(self, port: int, command, *, silent=(), late=(), stall=None,
+                 session: int = 0x5A17):  # fmt: skip
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.connect(("127.0.0.1", port))
+        self.sock.settimeout(2.0)
+        self.command, self.session = command, session
+        self.silent, self.late, self.stall = set(silent), set(late), dict(stall or {})
+        self.table = None
+
+    def _send(self, msg: int, *, sample: int = 0, values=None) -> None:
+        if msg == 1:  # HELLO
+            self.sock.send(json_datagram(msg, {"client": "gappy test host", "heartbeat_s": 0.2},
+                                         session=self.session))  # fmt: skip
+            return
+        vals = () if values is None else tuple(float(v) for v in values)
+        buf = bytearray(HEADER_SIZE + 8 * len(vals))
+        pack_header(buf, msg, sample=sample, count=len(vals), session=self.session)
+        struct.pack_into(f"<{len(vals)}d", buf, HEADER_SIZE, *vals)
+        self.sock.send(buf)
+
+    def _recv(self):
+        data = self.sock.recv(65536)
+        h, _ = parse_header(data, len(data))
+        return h, data
+
+    def run(self, n: int) -> list[tuple[int, int, tuple]]:
+        self._send(1)
+        h, data = self._recv()
+        assert h.type == 2, h  # WELCOME
+        self.table = json.loads(data[HEADER_SIZE:].decode())
+        self._send(6, sample=0)  # START 0
+        got, owed = [], []
+        while len(got) < n:
+            h, data = self._recv()
+            if h.type != 7:  # not a SAMPLE
+                continue
+            vals = struct.unpack_from(f"<{h.count}d", data, HEADER_SIZE)
+            got.append((h.sample, h.status, vals))
+            k = h.sample
+            if k in self.stall:
+                time.sleep(self.stall[k])
+            if k in self.late:
+                owed.append(k)
+            elif k not in self.silent:
+                for j in owed:
+                    self._send(8, sample=j, values=self.command(j))
+                owed = []
+                self._send(8, sample=k, values=self.command(k))
+        self._send(10)  # STOP
+        self._send(12)  # BYE
+        return got
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def remainder_bound(offsets, target, order: int, omega: float, amplitude: float) -> float:
+    """The largest error of a degree-``order`` least-squares extrapolation from samples at
+    ``offsets`` to ``target`` of ``amplitude · sin(omega · s + φ)`` (``omega`` in rad per
+    sample, any phase): ``A ω^(p+1)/(p+1)! Σ |w_i| |s_i − target|^(p+1)``, Taylor's
+    remainder at ``target`` carried by the fit's weights ``w`` (here from ``numpy.polyfit``,
+    a second implementation of the fit), which reproduce degree ``p`` exactly."""
+    x = np.asarray(offsets, float)
+    eye = np.eye(len(x))
+    w = np.array([np.polyval(np.polyfit(x, eye[i], order), float(target)) for i in range(len(x))])
+    rem = np.abs(x - target) ** (order + 1)
+    scale = amplitude * omega ** (order + 1) / math.factorial(order + 1)
+    return scale * float(np.sum(np.abs(w) * rem))
