@@ -18,8 +18,20 @@ the height above that threshold), and the reference's own highest-line frequency
 the window's first half against its second (same segment length): the same linear filter of
 the same drive, so what it differs by is the reading's scatter alone.
 
-Run: ``python benchmarks/adaptive_rocking.py CASE [CASE …] --records DIR [--mode adaptive]
-[--mode-index K] [--readings]`` (K: which resonance, 0-based in frequency order; default each).
+``--fit`` prints per resonance the run's error against the reference read by the peak line
+(dB and %, the comparison's reading) and by the single-mode fit of the complex FRF
+(:func:`rths.analysis.resonance_fit.fit_resonance`, ground force per stage drive): the
+frequency error, its uncertainty (the run's and the reference's fit uncertainties combined),
+the difference of the two readings in those uncertainties (Δ/σ), the reference's fitted ζ and
+lines, the peak ratio by the fit (dB), and the reference's two-halves spread by each reading
+(the reference's fit, and its halves', sought around the reference's peak-line frequency, the
+run's around the reference's fitted one, as the comparison reads the run at the reference's)
+(with the fit's uncertainty of that difference); then per case the worst dB (peak line) and
+the worst % by each reading, and whether it meets 1 dB / 0.5 % by each.
+
+Run: ``python benchmarks/adaptive_rocking.py CASE [CASE …] --records DIR [DIR …] [--mode
+adaptive] [--mode-index K] [--readings | --fit]`` (K: which resonance, 0-based in frequency
+order; default each).
 """
 
 from __future__ import annotations
@@ -112,6 +124,74 @@ def readings(name: str, records: Path, mode: str) -> None:
         errs.append(100 * (f2 - f1) / f1)
         print(f"  {m.shape:<22}{f[ir]:7.2f}{width(ir, 0.25):14.2f}{width(ir, 3.0):8.1f}"
               f"{y[ip, 0] - y[ir, 0]:8.2f}" + "".join(f"{e:+13.2f}%" for e in errs))  # fmt: skip
+
+
+def fit_readings(name: str, records: Path, mode: str) -> dict:
+    """Each resonance's error read by the peak line and by the single-mode fit (module notes);
+    returns the case's worst |dB| (peak line) and worst |%| by each reading."""
+    from rths.analysis.modes import plane_modes
+    from rths.analysis.planning import blwn_psd
+    from rths.analysis.resonance_fit import fit_resonance
+    from rths.report.run_report import _lateral_total, peak_near
+    from rths.signals.frf import estimate_frf
+
+    run = load_case(name, records, mode, adaptive=mode == "adaptive")
+    record, fs, sl, nperseg = run.record, run.fs, run.sl, run.nperseg
+    system, ex, stage, ref = run.system, run.system.exciter, run.stage, run.ref
+    g = _lateral_total(record, "num_", system.support_isolators.n, np.asarray(ex.direction))
+    est = estimate_frf(stage[sl], np.column_stack([g[sl], ref[sl]]), fs, nperseg=nperseg)
+    f, Hc = est.freq, est.H[:, :, 0]
+    t = np.abs(Hc) ** 2 * blwn_psd(f, ex.rms, ex.cutoff_hz, ex.order)[:, None]
+    mid = (sl.start + sl.stop) // 2
+    halves = [estimate_frf(stage[a:b], ref[a:b, None], fs, nperseg=nperseg)
+              for a, b in ((sl.start, mid), (mid, sl.stop))]  # fmt: skip
+    print(f"{name} ({mode} run): peak line vs single-mode fit (reference from the stage drive;"
+          f" lines {f[1] - f[0]:.4f} Hz)")  # fmt: skip
+    print(f"  {'resonance':<22}{'f ref':>7}{'dB':>7}{'line %':>8}{'fit %':>8}{'± fit':>7}"
+          f"{'Δ/σ':>6}{'ζ ref %':>8}{'n':>4}{'fit dB':>8}{'halves line':>12}{'halves fit':>11}"
+          f"{'± fit':>7}")  # fmt: skip
+    worst = {"db": 0.0, "line": 0.0, "fit": 0.0}
+    rows_json = records / "rows.json"
+    aborted = False
+    if rows_json.exists():
+        import json
+
+        row = next((r for r in json.loads(rows_json.read_text()) if r["case"] == name), None)
+        aborted = bool(row and row[mode].get("aborted"))
+    for m in plane_modes(system, system.band_hz[1]):
+        fr, vr = peak_near(f, t[:, 1], m.freq_hz)
+        fp, vp = peak_near(f, t[:, 0], fr)
+        db, e_line = 10 * np.log10(vp / vr), 100 * (fp - fr) / fr
+        try:
+            r = fit_resonance(f, Hc[:, 1], fr)
+            p = fit_resonance(f, Hc[:, 0], r.freq_hz)
+            e_fit = 100 * (p.freq_hz - r.freq_hz) / r.freq_hz
+            s_fit = 100 * np.hypot(p.freq_std_hz, r.freq_std_hz) / r.freq_hz
+            fit_db = 20 * np.log10(p.peak / r.peak)
+            cols = (f"{e_fit:+7.2f}%{s_fit:6.2f}%{(e_fit - e_line) / s_fit:+6.1f}"
+                    f"{100 * r.damping:8.2f}{r.n_lines:4d}{fit_db:+8.2f}")  # fmt: skip
+        except Exception as exc:  # a failed fit is a reading, reported
+            e_fit, cols = np.nan, f"  fit failed: {exc}"
+        f1, f2 = (peak_near(f, np.abs(h.H[:, 0, 0]) ** 2, m.freq_hz)[0] for h in halves)
+        try:
+            h1, h2 = (fit_resonance(f, h.H[:, 0, 0], fr) for h in halves)
+            s_h = 100 * np.hypot(h1.freq_std_hz, h2.freq_std_hz) / h1.freq_hz
+            hf = f"{100 * (h2.freq_hz - h1.freq_hz) / h1.freq_hz:+10.2f}%{s_h:6.2f}%"
+        except Exception as exc:
+            hf = f"  failed: {exc}"
+        print(f"  {m.shape:<22}{fr:7.2f}{db:+7.2f}{e_line:+7.2f}%" + cols
+              + f"{100 * (f2 - f1) / f1:+11.2f}%" + hf)  # fmt: skip
+        worst["db"] = max(worst["db"], abs(db))
+        worst["line"] = max(worst["line"], abs(e_line))
+        worst["fit"] = max(worst["fit"], abs(e_fit)) if np.isfinite(e_fit) else np.inf
+    ok = {k: not aborted and worst["db"] <= 1.0 and worst[k] <= 0.5 for k in ("line", "fit")}
+    verdict = {k: "meets" if ok[k] else "fails" for k in ok}
+    if not np.isfinite(worst["fit"]):
+        verdict["fit"] = "not read: a resonance the fit cannot read"
+    print(f"  {'ABORTED run (the window read is the part recorded); ' if aborted else ''}"
+          f"worst {worst['db']:.2f} dB; by the peak line {worst['line']:.2f} % ({verdict['line']}"
+          f" 1 dB / 0.5 %), by the fit {worst['fit']:.2f} % ({verdict['fit']})")  # fmt: skip
+    return {"case": name, "aborted": aborted, **worst, **{f"ok_{k}": v for k, v in ok.items()}}
 
 
 def diagnose(name: str, records: Path, mode: str, which: list[int] | None) -> None:
@@ -217,16 +297,44 @@ def diagnose(name: str, records: Path, mode: str, which: list[int] | None) -> No
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("cases", nargs="+")
-    ap.add_argument("--records", type=Path, default=Path("bench_adaptive_out"))
+    ap.add_argument(
+        "--records",
+        type=Path,
+        nargs="+",
+        default=[Path("bench_adaptive_out")],
+        help="record directories (--fit looks for each case in each)",
+    )
     ap.add_argument("--mode", default="adaptive", choices=("fixed", "adaptive"))
     ap.add_argument("--mode-index", type=int, action="append")
     ap.add_argument("--readings", action="store_true", help="the frequency readings only")
+    ap.add_argument(
+        "--fit",
+        action="store_true",
+        help="peak line vs single-mode fit per resonance, and the verdict by each",
+    )
     a = ap.parse_args()
+    rows = []
     for name in a.cases:
-        if a.readings:
-            readings(name, a.records, a.mode)
+        if a.fit:
+            path = next((d for d in a.records if (d / f"{name}-{a.mode}.h5").exists()), None)
+            if path is None:
+                print(f"{name}: no record {name}-{a.mode}.h5 in {[str(d) for d in a.records]}")
+                continue
+            try:
+                rows.append(fit_readings(name, path, a.mode))
+            except Exception as exc:  # an unreadable case is reported
+                print(f"{name}: not read ({type(exc).__name__}: {exc})")
+        elif a.readings:
+            readings(name, a.records[0], a.mode)
         else:
-            diagnose(name, a.records, a.mode, a.mode_index)
+            diagnose(name, a.records[0], a.mode, a.mode_index)
+    if rows:
+        unread = [r["case"] for r in rows if not np.isfinite(r["fit"])]
+        print(
+            f"cases read {len(rows)} (aborted: {[r['case'] for r in rows if r['aborted']]}): "
+            f"meet 1 dB / 0.5 % by the peak line {sum(r['ok_line'] for r in rows)}, by the "
+            f"single-mode fit {sum(r['ok_fit'] for r in rows)} (not read by it: {unread})"
+        )
 
 
 if __name__ == "__main__":
