@@ -10,6 +10,7 @@ with weights from ``numpy.polyfit`` (a second implementation of the least-square
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 
@@ -28,6 +29,27 @@ A, F_HZ = 0.01, 5.0  # m, Hz: the host's command
 
 def _bound(offsets, target, order, omega):
     return remainder_bound(offsets, target, order, omega, A)
+
+
+@contextlib.contextmanager
+def _served(server):
+    """The lab-server serving on its own thread while the block runs, stopped after it."""
+    thread = threading.Thread(target=server.serve, daemon=True)
+    thread.start()
+    try:
+        assert server.ready.wait(30)
+        yield
+    finally:
+        server.stop()
+        thread.join(10)
+
+
+def _exchange(host, n: int):
+    """``host.run(n)``, the host's socket closed whatever happens."""
+    try:
+        return host.run(n)
+    finally:
+        host.close()
 
 
 @pytest.mark.parametrize("order,window", [(2, 16), (3, 16), (1, 8), (2, 3)])
@@ -122,21 +144,14 @@ def test_the_lab_server_applies_the_extrapolated_command_on_missed_ticks():
     server = LabServer(rig, settings=settings)
     window = 8  # the default: 16 ms of samples
     assert server.table.ride_through == {"predict_ticks": 32, "order": 2, "window": window}
-    thread = threading.Thread(target=server.serve, daemon=True)
-    thread.start()
-    assert server.ready.wait(30)
-    rig.applied.clear()  # the server's priming exchange
     silent = set(range(250, 257))  # a 7-sample stall at a zero crossing: never answered
     late = set(range(310, 322))  # 12 samples at a crest answered late, in one burst
     long = set(range(500, 540))  # 40 at a zero crossing: 32 predicted, then held
-    host = GappyHost(server.address[1], lambda s: [A * np.sin(om * s)],
-                     silent=silent | long, late=late)  # fmt: skip
-    try:
-        got = host.run(n)
-    finally:
-        host.close()
-        server.stop()
-        thread.join(10)
+    with _served(server):
+        rig.applied.clear()  # the server's priming exchange
+        host = GappyHost(server.address[1], lambda s: [A * np.sin(om * s)],
+                         silent=silent | long, late=late)  # fmt: skip
+        got = _exchange(host, n)
     assert host.table["counters"] == list(CONTROLLER_COUNTERS)
     samples = [k for k, _, _ in got]
     assert samples == list(range(n))
@@ -207,16 +222,8 @@ def test_a_stall_of_the_controller_itself_is_not_the_hosts_silence():
     fs, n = 500.0, 500
     rig = RecordingTable(fs, stall=(302, 0.35))  # write 302: tick 300 (priming, START first)
     server = LabServer(rig, settings=ServerSettings(truth=()))
-    thread = threading.Thread(target=server.serve, daemon=True)
-    thread.start()
-    assert server.ready.wait(30)
-    host = GappyHost(server.address[1], lambda s: [1e-3], stall={299: 0.36})
-    try:
-        got = host.run(n)
-    finally:
-        host.close()
-        server.stop()
-        thread.join(10)
+    with _served(server):
+        got = _exchange(GappyHost(server.address[1], lambda s: [1e-3], stall={299: 0.36}), n)
     counters = dict(zip(CONTROLLER_COUNTERS, got[-1][2][-len(CONTROLLER_COUNTERS) :],
                         strict=True))  # fmt: skip
     assert [k for k, _, _ in got] == list(range(n))
