@@ -440,3 +440,49 @@ def test_the_mode_bands_converge_to_the_analytic_correction_of_a_known_table(tmp
     before, after = np.abs(act - 1), np.abs(act * theta - 1)
     assert before[1] > 0.05 and after[1] < 0.2 * before[1], (before, after)
     assert np.all(after <= np.maximum(before, 0.01)), (before, after)
+
+
+def test_adaptation_pauses_while_the_table_cannot_follow():
+    """A table that stops following (x_m held at 0 for 1 s, as a valve at full opening
+    falls behind): the actuator's adaptation pauses from the sample its filtered error's
+    envelope passes the level until ``lost_hold_s`` after it falls back — the crossing
+    samples from scipy's filters of the same signals — with one event, and resumes."""
+    from rths.io.config import AdaptationConfig
+    from rths.rtloop.adaptive import build_adaptive_law
+    from rths.rtloop.kernel import ADAPT_STATUS, _adaptive_update, _new_adaptive_state, run_schedule
+
+    fs, ref = 1024.0, 1e-3
+    law = build_adaptive_law(AdaptationConfig(mode_bands=False), fs=fs, band_hz=(0.5, 20.0),
+                             predicted_rms=np.full(1, ref), detector_limit=5e-3)  # fmt: skip
+    a = law.params(run_schedule(fs, ramp_up_s=1.0, duration_s=20.0, ramp_down_s=1.0))
+    ad = _new_adaptive_state(a)
+    n = round(12 * fs)
+    t = np.arange(n) / fs
+    xd = ref * np.sqrt(2) * np.sin(2 * np.pi * 3.0 * t)
+    xm = 0.9 * xd  # a gain error the estimate corrects
+    stuck = (t >= 6.0) & (t < 7.0)
+    xm[stuck] = 0.0
+    est = np.empty((n, 3))
+    updates = np.empty(n, np.int64)
+    status = np.empty(n, np.int64)
+    kfb = np.zeros(1)
+    for k in range(n):
+        _adaptive_update(k, 0, a, ad, xd[k : k + 1], xm[k : k + 1], kfb)
+        est[k], updates[k], status[k] = ad.est[0], ad.ast[6], ad.ast[0]
+    # the oracle: the same error (L on both sides, scaled) and envelope by scipy
+    b, den = a.lp[:3], np.r_[1.0, a.lp[3:]]
+    e = (scipy.signal.lfilter(b, den, xd) - scipy.signal.lfilter(b, den, xm)) / ref
+    env = scipy.signal.lfilter([1 - a.s_alpha], [1, -a.s_alpha], e**2)
+    over = np.flatnonzero(env > a.s_level**2)
+    k0, k1 = over[0], over[-1] + a.s_hold  # the pause: [k0, k1)
+    assert a.n_start < k0 < round(6.1 * fs) and k1 == over[-1] + round(2.0 * fs)
+    assert np.all(np.diff(updates[k0 - 1 : k1]) == 0)  # no update while paused
+    assert np.all(np.diff(updates[a.n_start + 1 : k0]) == 1)  # one per sample before
+    assert np.all(np.diff(updates[k1:]) == 1)  # and after
+    np.testing.assert_array_equal(est[k0:k1], np.broadcast_to(est[k0 - 1], (k1 - k0, 3)))
+    assert np.max(np.abs(est[-1] - est[k0 - 1])) > 1e-3  # it adapts again after
+    assert set(status[k0:k1]) == {6} and ADAPT_STATUS[6].startswith("paused")
+    ev = ad.events[: ad.ast[3]]
+    lost = ev[ev[:, 1] == 5]
+    assert lost.shape[0] == 1 and lost[0, 0] == k0 and lost[0, 2] == 0
+    assert lost[0, 3] == pytest.approx(np.sqrt(env[k0]) / a.s_level)

@@ -534,6 +534,21 @@ class AdaptationConfig(StrictModel):
     check_s: float = Field(default=1.0, gt=0, description="Checkpoint interval (s).")
     hold_s: float = Field(default=5.0, ge=0, description="Frozen this long after a revert (s).")
     max_reverts: int = Field(default=3, ge=1, description="Frozen for good after this many.")
+    lost_error: float = Field(
+        default=0.5,
+        gt=0,
+        description="An actuator's adaptation pauses while its filtered tracking error's RMS "
+        "is past this × its predicted RMS of x_d: the table cannot follow (valve saturation).",
+    )
+    lost_tau_s: float = Field(
+        default=0.05, gt=0, description="Time constant of that error's envelope (s)."
+    )
+    lost_hold_s: float = Field(
+        default=2.0,
+        ge=0,
+        description="The pause lasts this long after the error falls back (s): the mode "
+        "bands' estimation filters ring that long.",
+    )
     mode_bands: bool = Field(
         default=True,
         description="A gain and a phase per band around each predicted resonance.",

@@ -47,6 +47,14 @@ amplified some 10⁴ times and tripped the velocity limit) and estimates ``θ`` 
   (EWMA, time constant ``memory_s / 10``) is below ``min_excitation`` × its predicted RMS —
   the at-rest table (valve underlap, seal friction) is not learned — and from the
   finishing ramp on.
+- **Paused** for an actuator whose table cannot follow its command: while the envelope
+  (time constant ``lost_tau_s``) of its filtered tracking error ``e`` passes ``lost_error``
+  × its predicted RMS, and ``lost_hold_s`` after (the estimation bands ring that long). A
+  valve at full opening (velocity saturation) lags its command by far more than any linear
+  table (:mod:`rths.lab.capacity`); the least squares above models a linear table, and
+  fed the saturated error it ran its estimates to the trust bounds within 0.25 s
+  (``benchmarks/results/adaptive_comparison.txt``, plates-2-2). The applied coefficients
+  hold; the guard below still watches. One event per episode.
 - **Guard.** An envelope of ``x_d²`` (time constant ``guard_tau_s``) per actuator: past
   ``guard_fraction`` × the instability detector's limit, or grown by ``growth`` in RMS since
   the last checkpoint (every ``check_s``, base at least the predicted RMS), adaptation
@@ -211,6 +219,9 @@ class AdaptiveLaw:
             ebands=np.ascontiguousarray(est),
             w_broad=float(s.broadband_share),
             pw_min=BAND_POWER_MIN,
+            s_alpha=float(np.exp(-1.0 / (s.lost_tau_s * fs))),
+            s_level=float(s.lost_error),
+            s_hold=round(s.lost_hold_s * fs),
         )
 
 
@@ -280,7 +291,8 @@ def adaptive_events(
     """Events the step left in ``ad`` from number ``start``: ``(time_s, kind, text,
     channel)`` (kinds ``adapt_start``, ``adapt_revert``, ``adapt_frozen``,
     ``adapt_trust``)."""
-    kinds = {1: "adapt_start", 2: "adapt_revert", 3: "adapt_frozen", 4: "adapt_trust"}
+    kinds = {1: "adapt_start", 2: "adapt_revert", 3: "adapt_frozen", 4: "adapt_trust",
+             5: "adapt_lost"}  # fmt: skip
     n = min(int(ad.ast[3]), ad.events.shape[0])
     out = []
     for k, kind, act, value in ad.events[start:n]:
@@ -289,6 +301,8 @@ def adaptive_events(
         text = ADAPT_EVENTS[kind]
         if kind == 2:
             text += f" (envelope {value:.2f} × its trigger)"
+        elif kind == 5:
+            text += f" (tracking error {value:.2f} × its limit)"
         elif kind == 3:
             text += f" ({int(value)} reverts)"
         elif kind == 4:

@@ -75,7 +75,10 @@ pose in m and rad, ground forces in N, accelerations in m/s²)
     (nb, 6) the mode bands ``[b0, b1 = 0, b2, a1, a2, c]`` (band-pass biquad, all-pass
     coefficient, :mod:`rths.transfer.mode_bands`); ``ebands`` (nb, 5) the estimation
     band-passes (biquads); ``w_broad`` weight of the broadband error beside the bands'
-    (1 without bands); ``pw_min`` smallest band power normalised by (scaled units).
+    (1 without bands); ``pw_min`` smallest band power normalised by (scaled units);
+    ``s_alpha`` EWMA factor of the tracking error's envelope, ``s_level`` its RMS (scaled
+    units: × the predicted RMS) past which an actuator's table does not follow and its
+    adaptation pauses, ``s_hold`` (int64) samples the pause outlasts it.
 ``p.kin`` — :class:`Kinematics`
     ``Tw`` (r, nf) forces (N) → wrench at the interface reference; ``Gq`` (6, r) interface
     pose → platen-origin pose (m, rad); ``J`` (na, 6) platen pose → actuator
@@ -122,7 +125,8 @@ pose in m and rad, ground forces in N, accelerations in m/s²)
     regressors and the error; ``psi`` (na, n_c + 1) this sample's regressors and error;
     ``phi`` (n_c + 1,), ``g`` (n_c,) scratch; ``pw`` (na, nb + 1) power EWMAs of the
     scaled ``L x_d`` and of its estimation bands; ``tb`` (na, n_c) int64 coefficients that
-    reached the trust region.
+    reached the trust region; ``senv`` (na,) the envelope of the scaled tracking error²;
+    ``lost`` (na,) int64 the sample an actuator's pause ends (the table not following).
 
 Builders: :meth:`rths.rtloop.substructure.ModalSubstructure.params`,
 :func:`compensation_params`, :func:`kinematics_params`, :func:`safety_params`,
@@ -223,6 +227,7 @@ ADAPT_STATUS = {
     3: "frozen after a revert",
     4: "frozen for the rest of the run",
     5: "frozen: the run is ending",
+    6: "paused: the table could not follow its command",
 }
 #: adaptation event kinds (``s.ad.events[:, 1]``)
 ADAPT_EVENTS = {
@@ -230,6 +235,7 @@ ADAPT_EVENTS = {
     2: "envelope grew: adaptation frozen and reverted to the last safe set",
     3: "too many reverts: adaptation frozen for the rest of the run",
     4: "a coefficient reached the trust region",
+    5: "the table could not follow its command (valve saturation): its adaptation paused",
 }
 
 
@@ -273,6 +279,9 @@ class Adaptive(NamedTuple):
     ebands: np.ndarray
     w_broad: float
     pw_min: float
+    s_alpha: float
+    s_level: float
+    s_hold: int
 
 
 class AdaptiveState(NamedTuple):
@@ -306,6 +315,8 @@ class AdaptiveState(NamedTuple):
     g: np.ndarray
     pw: np.ndarray
     tb: np.ndarray
+    senv: np.ndarray
+    lost: np.ndarray
 
 
 class Kinematics(NamedTuple):
@@ -409,7 +420,7 @@ def fixed_adaptive() -> Adaptive:
     e = np.zeros(0)
     return Adaptive(
         0, z, z, z, np.zeros(3), 0.0, 1.0, 0.0, 0.0, 0.0, np.zeros(5), e, 0.0, e, 0.0, e, e, 0.0,
-        0, 1, 0, 0, 0.0, np.zeros((0, 6)), np.zeros((0, 5)), 1.0, 1.0,
+        0, 1, 0, 0, 0.0, np.zeros((0, 6)), np.zeros((0, 5)), 1.0, 1.0, 0.0, np.inf, 0,
     )  # fmt: skip
 
 
@@ -478,6 +489,8 @@ def _new_adaptive_state(ad: Adaptive) -> AdaptiveState:
         g=np.zeros(n_c),
         pw=np.zeros((n, nb + 1)),
         tb=np.zeros((n, n_c), np.int64),
+        senv=np.zeros(n),
+        lost=np.zeros(n, np.int64),
     )
 
 
@@ -644,7 +657,7 @@ def _adaptive_update(k, mode, a, ad, xd, xm, kfb):  # pragma: no cover - compile
     theta, est, P, safe, cand = ad.theta, ad.est, ad.P, ad.safe, ad.cand
     zw, zx, zx2, xf, hx = ad.zw, ad.zx, ad.zx2, ad.xf, ad.hx
     ex, genv, genv_chk, ast, events = ad.ex, ad.genv, ad.genv_chk, ad.ast, ad.events
-    psi, phi, pw, tb = ad.psi, ad.phi, ad.pw, ad.tb
+    psi, phi, pw, tb, senv, lost = ad.psi, ad.phi, ad.pw, ad.tb, ad.senv, ad.lost
     lo, hi, rate, lam, p_max = a.lo, a.hi, a.rate, a.lam, a.p_max
     d1, lp, scale = a.d1, a.lp, a.scale
     bands, ebands = a.bands, a.ebands
@@ -671,6 +684,7 @@ def _adaptive_update(k, mode, a, ad, xd, xm, kfb):  # pragma: no cover - compile
             for j in range(n_c):
                 theta[i, j] += a.revert_follow * (est[i, j] - theta[i, j])
     any_adapting = False
+    any_lost = False
     n_before = ast[6]
     w0 = 1.0 if nb == 0 else a.w_broad
     for i in range(n):
@@ -696,8 +710,19 @@ def _adaptive_update(k, mode, a, ad, xd, xm, kfb):  # pragma: no cover - compile
             psi[i, 3 + 2 * m] = yb * sc
             psi[i, 4 + 2 * m] = _quadrature(ad.apr, i, m, bands[m, 5], yb) * sc
         psi[i, n_c] = (yd - yx) * (1.0 + kfb[i]) * sc
+        senv[i] = a.s_alpha * senv[i] + (1.0 - a.s_alpha) * psi[i, n_c] * psi[i, n_c]
         pw[i, 0] = a.ex_alpha * pw[i, 0] + (1.0 - a.ex_alpha) * psi[i, 0] * psi[i, 0]
-        adapting = status == 1 and ex[i] >= a.ex_min[i] * a.ex_min[i]
+        # a table that cannot follow its command (valve saturation): the tracking error's
+        # envelope past its level; that error is not the linear table's the estimate models.
+        # Paused until ``s_hold`` samples after it falls back (the estimation bands ring)
+        following = k >= lost[i]
+        if senv[i] > a.s_level * a.s_level and np.isfinite(a.ex_min[i]):
+            if following and status == 1:
+                _adaptive_event(ast, events, k, 5, i, np.sqrt(senv[i]) / a.s_level)
+            lost[i] = k + a.s_hold
+            following = False
+        adapting = status == 1 and ex[i] >= a.ex_min[i] * a.ex_min[i] and following
+        any_lost = any_lost or not following
         if adapting:
             any_adapting = True
             _rls_channel(i, ad, psi[i], psi[i, n_c], w0, lo, hi)
@@ -769,7 +794,7 @@ def _adaptive_update(k, mode, a, ad, xd, xm, kfb):  # pragma: no cover - compile
                     safe[i, j] = cand[i, j]
                     cand[i, j] = theta[i, j]
         if status == 1 and not any_adapting:
-            status = 2
+            status = 6 if any_lost else 2
     ast[0] = status
 
 
