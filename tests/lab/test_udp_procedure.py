@@ -46,7 +46,9 @@ def test_identify_compensate_stability_and_run_over_udp(tmp_path):
     text = toml.read_text(encoding="utf-8")
     toml.write_text(text + "\n[lab.identification]\nduration = 24.0\n", encoding="utf-8")
     srv = ServerProcess(toml, "--watchdog", "0.2")
-    url = srv.url
+    # the link's timeout is the test's choice too: a loaded 2-core CI machine stalls the
+    # host for 50 ms (the default) now and then; the faults are tests/lab/test_udp.py's
+    url = srv.url + "?timeout_s=0.5"
     comp = tmp_path / "comp" / "compensator.json"
     try:
         code, ident, out = _cli("identify", str(toml), "--backend", url,
