@@ -1,10 +1,16 @@
-"""Shared fixtures: the bundled example systems."""
+"""Shared fixtures: the bundled example systems; the machine shared between xdist workers."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: the workers run side by side
+    fcntl = None
 
 from rths.models.notional import load_notional
 
@@ -28,3 +34,44 @@ def system_6dof(example_paths):
 @pytest.fixture(scope="session")
 def system_uniaxial(example_paths):
     return load_notional(example_paths["uniaxial"])
+
+
+# -- sharing the machine between pytest-xdist workers --------------------------------------
+# The suite runs on ``-n auto`` workers (pyproject's addopts). Tests marked ``exclusive``
+# (paced clocks, lab servers on real sockets, controllers with watchdogs, signal timing)
+# measure the machine as much as the code: on a 2-core box, a second worker compiling or
+# simulating beside them stalls their loops for tens of ms. Every test holds a lock on a
+# file the workers of one run share: the others a shared one, an exclusive test an
+# exclusive one, so it runs while no other test runs. A turnstile (a second lock, taken
+# briefly by everyone, held by an exclusive test while it waits) keeps a stream of shared
+# holders from starving it. Without xdist (``-n 0``, ``-p no:xdist``) nothing is locked.
+
+
+def _lock_paths(tmp_path_factory) -> tuple[Path, Path] | None:
+    """The lock files of this run, beside the workers' own base temporary folders (in
+    the run's folder, which pytest cleans up with it); None outside an xdist worker."""
+    if not os.environ.get("PYTEST_XDIST_WORKER"):
+        return None
+    base = tmp_path_factory.getbasetemp().parent
+    return base / "rths-machine.lock", base / "rths-turnstile.lock"
+
+
+@pytest.fixture(autouse=True)
+def _machine_share(request, tmp_path_factory):
+    paths = _lock_paths(tmp_path_factory)
+    if paths is None or fcntl is None:
+        yield
+        return
+    exclusive = request.node.get_closest_marker("exclusive") is not None
+    machine, turnstile = (open(p, "a+b") for p in paths)
+    try:
+        fcntl.flock(turnstile, fcntl.LOCK_EX)
+        try:
+            fcntl.flock(machine, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
+        finally:
+            fcntl.flock(turnstile, fcntl.LOCK_UN)
+        yield
+    finally:
+        fcntl.flock(machine, fcntl.LOCK_UN)
+        machine.close()
+        turnstile.close()

@@ -31,6 +31,8 @@ sys.path.insert(0, str(HERE / "thirdparty"))
 sys.path.insert(0, str(HERE.parent / "rtloop"))
 from rtloop_helpers import write_linear_toml  # noqa: E402
 
+pytestmark = pytest.mark.exclusive  # paced clocks / sockets / signals: tests/conftest.py
+
 ACME = importlib.metadata.EntryPoint("acme", "acme_rths:make_backend", "rths.backends")
 
 

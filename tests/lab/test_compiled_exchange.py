@@ -19,6 +19,8 @@ from rths.lab.compiled import lab_arrays
 from rths.lab.virtual import virtual_lab_from_config
 from rths.signals.excitation import band_limited_noise
 
+pytestmark = pytest.mark.exclusive  # paced clocks / sockets / signals: tests/conftest.py
+
 IN = 0.0254
 WN = 2 * np.pi * 300.0
 ACTS = {"6dof": ["X1", "X2", "Y1", "Z1", "Z2", "Z3"], "uniaxial": ["X1"]}

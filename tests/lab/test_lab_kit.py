@@ -26,6 +26,8 @@ import pytest
 from rths.lab.udp import UdpBackend
 from rths.lab.udp.protocol import Status
 
+pytestmark = pytest.mark.exclusive  # paced clocks / sockets / signals: tests/conftest.py
+
 KIT = Path(__file__).resolve().parents[2] / "lab-kit" / "rths_lab_controller.c"
 FS, TAU = 1024.0, 0.005
 

@@ -30,6 +30,8 @@ from rths.rtloop.session import RTHSSession
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1] / "rtloop"))
 from rtloop_helpers import linear_config, write_linear_toml
 
+pytestmark = pytest.mark.exclusive  # paced clocks / sockets / signals: tests/conftest.py
+
 SHORT = {"ramp_up_s": 0.5, "ramp_down_s": 0.25, "block_len": 256}
 QUIET_SAFETY = {"stuck_s": 1e4, "watchdog_missed": 10**6}
 

@@ -26,7 +26,7 @@ from rths.io.records import read_run
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "rtloop"))
 from rtloop_helpers import write_linear_toml
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.exclusive]  # exclusive: tests/conftest.py
 
 RUN = {"duration_s": 5.0, "ramp_up_s": 0.5, "ramp_down_s": 0.25, "settle_s": 1.0}
 # a virtual machine stalls any loop for ~10 ms now and then (lab-kit/rt_floor.c): the

@@ -24,6 +24,8 @@ from rths.lab.udp.protocol import CONTROLLER_COUNTERS, Status
 from rths.lab.udp.server import LabServer, ServerSettings
 from rths.transfer.kinematics import TableGeometry
 
+pytestmark = pytest.mark.exclusive  # paced clocks / sockets / signals: tests/conftest.py
+
 A, F_HZ = 0.01, 5.0  # m, Hz: the host's command
 
 

@@ -21,6 +21,8 @@ from rths.errors import StabilityError
 from rths.io.records import read_run
 from rths.rtloop.session import RTHSSession
 
+pytestmark = pytest.mark.exclusive  # paced clocks / sockets / signals: tests/conftest.py
+
 FS = 1024.0
 SHORT = {"ramp_up_s": 0.5, "ramp_down_s": 0.25, "block_len": 256}
 # the noiseless lab reads exact zeros on the quiet (y) channels: no stuck detector there

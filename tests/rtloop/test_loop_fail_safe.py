@@ -32,6 +32,8 @@ from rths.io.records import RecordingOverrun, read_run
 from rths.rtloop.faults import AbortRequest, operator_abort_signals
 from rths.rtloop.session import RTHSSession
 
+pytestmark = pytest.mark.exclusive  # paced clocks / sockets / signals: tests/conftest.py
+
 FS = 1024.0
 BLOCK = 256
 RUN = {"ramp_up_s": 0.5, "ramp_down_s": 0.25, "block_len": BLOCK}

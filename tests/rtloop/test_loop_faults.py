@@ -16,6 +16,8 @@ from rtloop_helpers import DyingBackend, Proxy, SlowBackend, check_abort, linear
 from rths.io.records import read_run
 from rths.rtloop.session import RTHSSession
 
+pytestmark = pytest.mark.exclusive  # paced clocks / sockets / signals: tests/conftest.py
+
 FS = 1024.0
 RUN = {"ramp_up_s": 0.5, "ramp_down_s": 0.25, "block_len": 256}
 DURATION = 1.0

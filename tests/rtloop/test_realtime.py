@@ -18,6 +18,8 @@ from rths.io.records import read_run
 from rths.rtloop import realtime as rt
 from rths.rtloop.session import RTHSSession
 
+pytestmark = pytest.mark.exclusive  # paced clocks / sockets / signals: tests/conftest.py
+
 SHORT = {"ramp_up_s": 0.5, "ramp_down_s": 0.25, "block_len": 256}
 QUIET_SAFETY = {"stuck_s": 1e4, "watchdog_missed": 10**6}
 

@@ -25,6 +25,8 @@ from rtloop_helpers import check_ramp, write_linear_toml
 
 from rths.io.records import read_run
 
+pytestmark = pytest.mark.exclusive  # paced clocks / sockets / signals: tests/conftest.py
+
 FS = 1024.0
 SAFETY = {"stuck_s": 1e4, "watchdog_missed": 10**6}
 CASES = [("SIGINT", "operator interrupt", 130), ("SIGTERM", "terminated", 143)]
