@@ -21,6 +21,7 @@ drift-valve (a bound to tighten, not a target).
 
 from __future__ import annotations
 
+import shutil
 import sys
 from pathlib import Path
 
@@ -35,12 +36,31 @@ FIXED_ABORTS = {"drift-valve", "drift-all"}  # the drift the fixed compensator c
 MAX_DB = {"x-soft-y-stiff": 1.0, "drift-payload": 1.0, "drift-all": 1.5, "drift-valve": 2.5}
 
 
+DRIFT = [name for name in CASES if name.startswith("drift-")]
+COMPENSATION = {"comp_duration_s": 48.0, "iterations": 3}
+
+
+@pytest.fixture(scope="module")
+def compensators(tmp_path_factory) -> Path:
+    """A folder for the cases' designs: the drift cases drift one nominal system (the
+    example, its seed), so the benchmark designs it once and each reuses that design."""
+    folder = tmp_path_factory.mktemp("compensators")
+    first = folder / f"{DRIFT[0]}.json"
+    comp = B.compensate(B.CASES[DRIFT[0]], COMPENSATION["comp_duration_s"],
+                        COMPENSATION["iterations"])  # fmt: skip
+    comp.save(first)
+    for name in DRIFT[1:]:
+        shutil.copy(first, folder / f"{name}.json")
+    return folder
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", CASES)
-def test_adaptive_run_finishes_and_stays_near_the_reference(name, tmp_path):
+def test_adaptive_run_finishes_and_stays_near_the_reference(name, compensators, tmp_path):
     row = B.compare_case(
-        B.CASES[name], duration_s=150.0, comp_duration_s=48.0, iterations=3, folder=tmp_path
-    )
+        B.CASES[name], duration_s=150.0, folder=tmp_path, compensators=compensators,
+        **COMPENSATION,
+    )  # fmt: skip
     B.print_row(row)
     ad, fx = row["adaptive"], row["fixed"]
     if name in FIXED_ABORTS:
