@@ -486,3 +486,36 @@ def test_adaptation_pauses_while_the_table_cannot_follow():
     lost = ev[ev[:, 1] == 5]
     assert lost.shape[0] == 1 and lost[0, 0] == k0 and lost[0, 2] == 0
     assert lost[0, 3] == pytest.approx(np.sqrt(env[k0]) / a.s_level)
+
+
+def test_the_guard_judges_growth_only_on_the_actuators_it_drives():
+    """Two actuators, the second hardly driven (predicted 1e-6 of the first: the law does not
+    adapt it). x_d tripling at 6 s reverts at the next checkpoint's growth test on the
+    driven one; on the undriven one (its noise) it does not."""
+    from rths.io.config import AdaptationConfig
+    from rths.rtloop.adaptive import build_adaptive_law
+    from rths.rtloop.kernel import _adaptive_update, _new_adaptive_state, run_schedule
+
+    fs = 1024.0
+    pred = np.array([1e-3, 1e-9])
+    law = build_adaptive_law(AdaptationConfig(mode_bands=False), fs=fs, band_hz=(0.5, 20.0),
+                             predicted_rms=pred, detector_limit=np.full(2, 1e-2))  # fmt: skip
+    a = law.params(run_schedule(fs, ramp_up_s=1.0, duration_s=20.0, ramp_down_s=1.0))
+    assert list(law.driven) == [True, False]
+    t = np.arange(round(9 * fs)) / fs
+    base = np.sqrt(2) * np.sin(2 * np.pi * 3.0 * t)
+    burst = np.where(t >= 6.0, 3.0, 1.0)
+
+    def reverts(which):
+        xd = np.column_stack([pred[0] * base, pred[1] * base])
+        xd[:, which] *= burst
+        ad = _new_adaptive_state(a)
+        kfb = np.zeros(2)
+        for k in range(t.size):
+            _adaptive_update(k, 0, a, ad, xd[k], 0.95 * xd[k], kfb)
+        ev = ad.events[: ad.ast[3]]
+        return ev[ev[:, 1] == 2]
+
+    rev = reverts(0)
+    assert rev.shape[0] == 1 and rev[0, 2] == 0 and 6 * fs < rev[0, 0] <= 7 * fs + 1
+    assert reverts(1).shape[0] == 0

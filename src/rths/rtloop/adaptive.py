@@ -57,7 +57,9 @@ amplified some 10⁴ times and tripped the velocity limit) and estimates ``θ`` 
   hold; the guard below still watches. One event per episode.
 - **Guard.** An envelope of ``x_d²`` (time constant ``guard_tau_s``) per actuator: past
   ``guard_fraction`` × the instability detector's limit, or grown by ``growth`` in RMS since
-  the last checkpoint (every ``check_s``, base at least the predicted RMS), adaptation
+  the last checkpoint (every ``check_s``, base at least the predicted RMS; growth not on an
+  actuator the law does not drive, whose x_d is noise: Y1 of ``benchmarks/bench_adaptive.py``
+  at 0.002-0.004 mm reverted 6 of its 16 adaptive runs), adaptation
   freezes for ``hold_s`` and reverts to the last safe set (the candidate of the checkpoint
   before the last, i.e. a set the loop ran with for a whole interval without growth). The
   estimate restarts there at once; the applied coefficients move to it with a time

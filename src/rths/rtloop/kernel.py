@@ -772,6 +772,8 @@ def _adaptive_update(k, mode, a, ad, xd, xm, kfb):  # pragma: no cover - compile
         at_check = k >= ast[7]
         if at_check:
             for i in range(n):
+                if not np.isfinite(a.ex_min[i]):  # not driven: no predicted motion to grow
+                    continue  # from (its noise doubles at random); its level still counts
                 base = max(genv_chk[i], a.ref[i] * a.ref[i])
                 r_gr = genv[i] / (a.growth * a.growth * base)
                 if r_gr > 1.0 and r_gr > ratio:
