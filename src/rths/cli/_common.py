@@ -191,11 +191,17 @@ def output_folder(out: Path, command: str, overwrite: bool = False):
 
 
 def resonance_line(r: dict) -> str:
-    """One resonance of a run summary as a line: reference and RTHS frequency, RTHS and
-    Darby error; where the test's own coupling moves the mode by more than 1 % (a
-    lateral-only test), also the run against that coupling's prediction."""
+    """One resonance of a run summary as a line: reference and RTHS frequency and, when
+    the summary has it, the judged frequency error with its reading and σ
+    (:func:`rths.report.run_report.frequency_error_text`), RTHS and Darby error; where the
+    test's own coupling moves the mode by more than 1 % (a lateral-only test), also the run
+    against that coupling's prediction."""
+    from rths.report.run_report import frequency_error_text
+
+    f_err = frequency_error_text(r)
     line = (
-        f"  {r['shape']:>22}: ref {r['f_ref_hz']:.3f} Hz, RTHS {r['f_rths_hz']:.3f} Hz, "
+        f"  {r['shape']:>22}: ref {r['f_ref_hz']:.3f} Hz, RTHS {r['f_rths_hz']:.3f} Hz"
+        f"{f' ({f_err})' if f_err else ''}, "
         f"{r['err_db']:+.2f} dB (Darby {r['darby_err_db']:+.1f} dB)"
     )
     f_own = r.get("f_coupling_pred_hz")

@@ -12,6 +12,7 @@ _EXPORTS = {
     "adaptive_summary": ".run_report",
     "bode_pairs": ".frf_figures",
     "compare_run": ".run_report",
+    "frequency_error_text": ".run_report",
     "compensation_tracking_figure": ".compensation_figures",
     "compensator_gain_figure": ".compensation_figures",
     "design_nominal_compensator": ".study",

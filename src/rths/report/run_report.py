@@ -13,7 +13,12 @@ over the steady window: from ``settle_s`` after the ramp-up to the start of the 
 Resonance frequencies and levels are read from the H1 transmissibility (ground force per
 stage displacement) times the drive's nominal PSD — the PSD the drive would give, without the Welch
 noise that moves the peak of a broad resonance on a raw spectrum; the RMS error over the
-band uses the raw PSDs.
+band uses the raw PSDs. The levels (dB) are the peak line's (:func:`peak_near`); the
+frequency error is judged by the single-mode fit of the complex transmissibility where the
+reference's peak has a half-power band inside the search window, by the peak line elsewhere
+(:func:`rths.analysis.resonance_reading.read_resonance_frequency`, Ewins 2000 §4.3–4.4: the
+line does not resolve 0.5 % on a flat top), with the reading used and the fit's uncertainty;
+the line readings are kept beside it.
 
 Above the band (:func:`above_band_measurement`): per actuator the RMS of the command and of
 the LVDT above the band the table must track (:func:`rths.transfer.above_band.tracking_band`:
@@ -50,6 +55,7 @@ import numpy as np
 
 from rths.analysis.modes import plane_modes
 from rths.analysis.planning import blwn_psd, lateral_sum
+from rths.analysis.resonance_reading import read_resonance_frequency
 from rths.analysis.run_window import MIN_WINDOW_SAMPLES, comparison_nperseg, search_half_width
 from rths.analysis.substructuring import darby, tphs
 from rths.errors import DataError, ModelError
@@ -72,6 +78,7 @@ __all__ = [
     "actuator_tracking",
     "adaptive_summary",
     "compare_run",
+    "frequency_error_text",
     "in_loop_transfer",
     "peak_near",
     "tracking_prediction",
@@ -80,6 +87,20 @@ __all__ = [
 
 def _db(x):
     return 10 * np.log10(np.maximum(np.asarray(x, dtype=float), 1e-300))
+
+
+def frequency_error_text(r: dict, prefix: str = "f_err") -> str:
+    """A resonance's judged frequency error as text: ``"+0.12 ± 0.08 % (fit)"`` or
+    ``"-0.40 % (line)"``; ``prefix``: ``"f_err"`` (the run) or ``"f_err_pred_with_measured_
+    ahat"`` (the in-run prediction). Empty when the resonance has no such error."""
+    err = r.get(f"{prefix}_pct")
+    if err is None:
+        return ""
+    std = r.get(f"{prefix}_std_pct")
+    reading = r.get("f_reading" if prefix == "f_err" else
+                    prefix.replace("f_err_", "f_") + "_reading")  # fmt: skip
+    sigma = "" if std is None else f" ± {std:.2f}"
+    return f"{err:+.2f}{sigma} %" + (f" ({reading})" if reading else "")
 
 
 def peak_near(freq: np.ndarray, psd: np.ndarray, f0: float, rel: float = 0.05):
@@ -112,13 +133,19 @@ class RunComparison:
     psd_test_coupling : (n,) N²/Hz, TPHS restricted to the directions the test couples
         (equal to ``psd_tphs`` for the 6-DOF table, lateral only for the uniaxial one)
     resonances : list of dict ``{"shape", "f_model_hz", "f_ref_hz", "f_rths_hz",
-        "f_err_pct", "err_db", "darby_err_db", "tphs_err_db", "f_coupling_pred_hz",
-        "err_vs_coupling_pred_db", "pred_with_measured_ahat_err_db", …}``; the
+        "f_err_pct", "f_err_std_pct", "f_reading", "f_reading_why", "f_ref_line_hz",
+        "f_rths_line_hz", "f_err_line_pct", "err_db", "darby_err_db", "tphs_err_db",
+        "f_coupling_pred_hz", "err_vs_coupling_pred_db", "pred_with_measured_ahat_err_db",
+        …}``; ``f_ref_hz``, ``f_rths_hz``, ``f_err_pct`` are the judged reading
+        (``f_reading``: ``"fit"`` or ``"line"``, :func:`rths.analysis.resonance_reading.
+        read_resonance_frequency`; ``f_err_std_pct`` its σ, None for the line), the
+        ``*_line_*`` the peak line's (:func:`peak_near`), which also reads every dB; the
         ``coupling_pred`` entries compare the run with what its own
         coupling predicts, which isolates the transfer system's error from the error of
         coupling fewer directions; ``pred_with_measured_ahat_err_db`` (with
-        ``f_pred_with_measured_ahat_hz``, ``f_err_pred_with_measured_ahat_pct``) is the
-        TPHS prediction with the transfer system measured in the run
+        ``f_pred_with_measured_ahat_hz``, ``f_err_pred_with_measured_ahat_pct``, judged
+        the same way: ``…_std_pct``, ``f_pred_with_measured_ahat_reading``, ``…_line_…``)
+        is the TPHS prediction with the transfer system measured in the run
         (:func:`tracking_prediction`, read with the run's estimator), so when it matches
         ``err_db`` the run's error is the tracking's
     rms_err_db : RMS over the band of ``10 log10(psd_rths / psd_reference)``
@@ -470,13 +497,23 @@ def compare_run(
         f_tc, v_tc = peak_near(f, t_test, m.freq_hz, rel=0.2 if coords == "lateral" else 0.05)
         f_rt, v_rt = peak_near(f, t_rths, f_tc, rel=0.05)
         k = int(np.argmin(np.abs(f - f_ref)))
+        # the frequency judged by the fit where the reference's peak has a half-power band
+        # in the window, by the line elsewhere (rths.analysis.resonance_reading); the dB
+        # errors stay the peak line's
+        rd = read_resonance_frequency(f, est.H[:, 0, 0], est.H[:, 1, 0], f_rt, f_ref)
         resonances.append(
             {
                 "shape": m.shape,
                 "f_model_hz": m.freq_hz,
-                "f_ref_hz": f_ref,
-                "f_rths_hz": f_rt,
-                "f_err_pct": 100 * (f_rt - f_ref) / f_ref,
+                "f_ref_hz": rd.f_ref_hz,
+                "f_rths_hz": rd.f_run_hz,
+                "f_err_pct": rd.err_pct,
+                "f_err_std_pct": rd.err_std_pct,
+                "f_reading": rd.reading,
+                "f_reading_why": rd.why,
+                "f_ref_line_hz": f_ref,
+                "f_rths_line_hz": f_rt,
+                "f_err_line_pct": 100 * (f_rt - f_ref) / f_ref,
                 "err_db": float(_db(v_rt) - _db(v_ref)),
                 "darby_err_db": float(_db(p_darby[k]) - _db(v_ref)),
                 "tphs_err_db": float(_db(p_tphs[k]) - _db(p_ref[k])),
@@ -486,9 +523,14 @@ def compare_run(
         )
         if t_pred is not None:
             f_pr, v_pr = peak_near(f, t_pred, f_tc, rel=0.05)
+            rp = read_resonance_frequency(f, est.H[:, 2, 0], est.H[:, 1, 0], f_pr, f_ref)
             resonances[-1] |= {
-                "f_pred_with_measured_ahat_hz": f_pr,
-                "f_err_pred_with_measured_ahat_pct": 100 * (f_pr - f_ref) / f_ref,
+                "f_pred_with_measured_ahat_hz": rp.f_run_hz,
+                "f_err_pred_with_measured_ahat_pct": rp.err_pct,
+                "f_err_pred_with_measured_ahat_std_pct": rp.err_std_pct,
+                "f_pred_with_measured_ahat_reading": rp.reading,
+                "f_pred_with_measured_ahat_line_hz": f_pr,
+                "f_err_pred_with_measured_ahat_line_pct": 100 * (f_pr - f_ref) / f_ref,
                 "pred_with_measured_ahat_err_db": float(_db(v_pr) - _db(v_ref)),
             }
     band = (f >= lo) & (f <= hi)
@@ -599,7 +641,7 @@ def write_run_report(session, result, out: str | Path, *, extra: dict | None = N
                     "mode",
                     "f ref (Hz)",
                     "f RTHS (Hz)",
-                    "f error (%)",
+                    "f error (reading)",
                     "RTHS error (dB)",
                     "Darby error (dB)",
                     "TPHS with the run's Â (dB)",
@@ -609,7 +651,7 @@ def write_run_report(session, result, out: str | Path, *, extra: dict | None = N
                         r["shape"],
                         r["f_ref_hz"],
                         r["f_rths_hz"],
-                        r["f_err_pct"],
+                        frequency_error_text(r),
                         r["err_db"],
                         r["darby_err_db"],
                         r.get("pred_with_measured_ahat_err_db", ""),
