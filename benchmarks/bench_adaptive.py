@@ -27,7 +27,14 @@ Run: ``python benchmarks/bench_adaptive.py [--cases all|generated|drift|NAME,...
 [--duration 200] [--comp-duration 48] [--iterations 4] [--json FILE] [--compensators DIR]
 [--fixed-from JSON]`` (long: each case compensates, about 1–4 min, and runs twice;
 ``--compensators`` keeps the designs for the next call, ``--fixed-from`` keeps an earlier
-call's fixed runs and runs only the adaptive ones).
+call's fixed runs and runs only the adaptive ones). ``--reread FOLDER [FOLDER …]`` compares
+the records an earlier call left (``NAME-fixed.h5``, ``NAME-adaptive.h5``) again, without
+running the loop.
+
+The frequency is judged as :func:`rths.report.run_report.compare_run` judges it: by the
+single-mode fit where the reference's peak has a half-power band in the fit's window, by the
+peak line elsewhere (:func:`rths.analysis.resonance_reading.read_resonance_frequency`); the
+table prints the reading used (``f``/``l``), the fit's σ and the peak line's error beside it.
 """
 
 from __future__ import annotations
@@ -157,7 +164,6 @@ def run_case(case: Case, compensator, *, adaptive: bool, duration_s: float, reco
     """One RTHS run of ``case`` (drift applied between blocks), compared with its own
     full-system reference; the resonances and, adaptive, the final coefficients."""
     from rths.io.record_reader import read_run
-    from rths.report.run_report import compare_run
     from rths.rtloop.session import RTHSSession
 
     cfg = _config(case_dict(case, mass_scale=case.run_mass_scale, adaptive=adaptive))
@@ -184,16 +190,7 @@ def run_case(case: Case, compensator, *, adaptive: bool, duration_s: float, reco
                  "wall_s": wall}  # fmt: skip
     if result.outcome.aborted:
         return out
-    cmp = compare_run(session, result)
-    out["resonances"] = [
-        {k: r[k] for k in ("shape", "f_ref_hz", "f_rths_hz", "f_err_pct", "err_db")}
-        | {
-            "pred_err_db": r.get("pred_with_measured_ahat_err_db"),
-            "pred_f_err_pct": r.get("f_err_pred_with_measured_ahat_pct"),
-        }
-        for r in cmp.resonances
-    ]
-    out["rms_err_db"] = cmp.rms_err_db
+    out |= compared(session, result)
     if adaptive:
         from rths.report.run_report import adaptive_summary
 
@@ -201,6 +198,81 @@ def run_case(case: Case, compensator, *, adaptive: bool, duration_s: float, reco
         out["coefficients"] = adapt["coefficients"]
         out["events"] = adapt["events"]
     return out
+
+
+#: the resonance keys a row keeps of :func:`rths.report.run_report.compare_run`: the judged
+#: frequency reading (fit or line, with σ) and the peak line's beside it
+RES_KEYS = ("shape", "f_ref_hz", "f_rths_hz", "f_err_pct", "f_err_std_pct", "f_reading",
+            "f_reading_why", "f_ref_line_hz", "f_err_line_pct", "err_db")  # fmt: skip
+PRED_KEYS = {"pred_err_db": "pred_with_measured_ahat_err_db",
+             "pred_f_err_pct": "f_err_pred_with_measured_ahat_pct",
+             "pred_f_err_std_pct": "f_err_pred_with_measured_ahat_std_pct",
+             "pred_f_reading": "f_pred_with_measured_ahat_reading",
+             "pred_f_err_line_pct": "f_err_pred_with_measured_ahat_line_pct"}  # fmt: skip
+
+
+def compared(session, result) -> dict:
+    """A finished run compared with its own full-system reference: the row's
+    ``resonances`` and ``rms_err_db``."""
+    from rths.report.run_report import compare_run
+
+    cmp = compare_run(session, result)
+    res = [{k: r.get(k) for k in RES_KEYS} | {k: r.get(v) for k, v in PRED_KEYS.items()}
+           for r in cmp.resonances]  # fmt: skip
+    return {"resonances": res, "rms_err_db": cmp.rms_err_db}
+
+
+def reread_run(case: Case, record: Path, *, adaptive: bool, aborted: str | None) -> dict:
+    """A recorded run of ``case`` compared again (no loop run): the session of its config,
+    the schedule from the record's length (a finished run records ``n_end + n_down + 1``
+    samples, :func:`rths.rtloop.kernel.run_schedule`); ``aborted``: the reason, when the row
+    that made the record says it aborted (nothing is compared then)."""
+    from types import SimpleNamespace
+
+    from rths.io.records import read_run
+    from rths.rtloop.session import RTHSSession
+
+    if aborted is not None:
+        return {"aborted": True, "abort_reason": aborted}
+    cfg = _config(case_dict(case, mass_scale=case.run_mass_scale, adaptive=adaptive))
+    session = RTHSSession(cfg)
+    n = read_run(record).n_samples
+    fs = session.setup.fs
+    n_up = max(1, round(cfg.run.ramp_up_s * fs))
+    n_end = n - 1 - max(1, round(cfg.run.ramp_down_s * fs))
+    result = SimpleNamespace(outcome=SimpleNamespace(aborted=False, abort_reason=None),
+                             record=record, n_up=n_up, n_end=n_end)  # fmt: skip
+    return {"aborted": False, "abort_reason": None, **compared(session, result)}
+
+
+def reread_case(name: str, folders: list[Path]) -> dict:
+    """The row of ``name`` from its records ``NAME-fixed.h5`` / ``NAME-adaptive.h5``, each
+    looked for in ``folders`` in turn; a run the folder's ``rows.json`` marks aborted stays
+    aborted."""
+    row: dict = {"case": name}
+    for mode in ("fixed", "adaptive"):
+        path = next((d / f"{name}-{mode}.h5" for d in folders
+                     if (d / f"{name}-{mode}.h5").exists()), None)  # fmt: skip
+        if path is None:
+            row[mode] = {"aborted": True, "abort_reason": "no record"}
+            continue
+        rows = path.parent / "rows.json"
+        old = next((r for r in json.loads(rows.read_text()) if r["case"] == name), {}) \
+            if rows.exists() else {}  # fmt: skip
+        reason = old.get(mode, {}).get("abort_reason") if old.get(mode, {}).get("aborted") \
+            else None  # fmt: skip
+        row[mode] = reread_run(CASES[name], path, adaptive=mode == "adaptive", aborted=reason)
+    return _judged(row)
+
+
+def _judged(row: dict) -> dict:
+    """``row`` with its worst errors and the acceptance's verdict on the adaptive run."""
+    a_db, a_pct = worst(row["adaptive"])
+    f_db, f_pct = worst(row["fixed"])
+    row["worst"] = {"fixed_db": f_db, "fixed_pct": f_pct, "adaptive_db": a_db,
+                    "adaptive_pct": a_pct}  # fmt: skip
+    row["adaptive_meets"] = a_db <= 1.0 and a_pct <= 0.5
+    return row
 
 
 def worst(res: dict) -> tuple[float, float]:
@@ -243,22 +315,24 @@ def compare_case(case: Case, *, duration_s: float, comp_duration_s: float, itera
             continue
         row[mode] = run_case(case, comp, adaptive=mode == "adaptive", duration_s=duration_s,
                              record=folder / f"{case.name}-{mode}.h5")  # fmt: skip
-    a_db, a_pct = worst(row["adaptive"])
-    f_db, f_pct = worst(row["fixed"])
-    row["worst"] = {"fixed_db": f_db, "fixed_pct": f_pct, "adaptive_db": a_db,
-                    "adaptive_pct": a_pct}  # fmt: skip
-    row["adaptive_meets"] = a_db <= 1.0 and a_pct <= 0.5
-    return row
+    return _judged(row)
 
 
 def _cell(r: dict | None) -> str:
-    """``err (pred) dB  err (pred) %`` of one resonance of one run, or blanks."""
+    """``err (pred) dB  err ± σ (pred) % reading [line %]`` of one resonance of one run:
+    the frequency as judged (``f`` fit, ``l`` peak line; σ of the fit), the in-run
+    prediction's judged the same way, and the peak line's reading of the run; or blanks."""
     if r is None:
-        return f"{'—':>27}"
+        return f"{'—':>45}"
     p_db, p_pct = r.get("pred_err_db"), r.get("pred_f_err_pct")
     p_db = "  —  " if p_db is None else f"{p_db:+.2f}"
     p_pct = "  —  " if p_pct is None else f"{p_pct:+.2f}"
-    return f"{r['err_db']:+.2f} ({p_db}) {r['f_err_pct']:+.2f} ({p_pct})"
+    std = r.get("f_err_std_pct")
+    sig = f"±{std:.2f}" if std is not None else "     "
+    how = {"fit": "f", "line": "l"}.get(r.get("f_reading"), "?")
+    line = r.get("f_err_line_pct")
+    line = f"[{line:+.2f}]" if line is not None else "[  —  ]"
+    return f"{r['err_db']:+.2f} ({p_db}) {r['f_err_pct']:+.2f}{sig} {how} ({p_pct}) {line}"
 
 
 def _aborted(reason: str | None) -> str:
@@ -284,8 +358,9 @@ def print_row(row: dict) -> None:
     fx, ad = row["fixed"].get("resonances", []), row["adaptive"].get("resonances", [])
     if not (fx or ad):
         return
-    print(f"{'':>18}{'resonance':<22} {'f ref':>7}   {'fixed: dB (pred)  % (pred)':<29}"
-          f"{'adaptive: dB (pred)  % (pred)'}", flush=True)  # fmt: skip
+    print(f"{'':>18}{'resonance':<22} {'f ref':>7}   "
+          f"{'fixed: dB (pred)  % ±σ reading (pred) [line %]':<47}"
+          f"{'adaptive: dB (pred)  % ±σ reading (pred) [line %]'}", flush=True)  # fmt: skip
     for i in range(max(len(fx), len(ad))):
         rf = fx[i] if i < len(fx) else None
         ra = ad[i] if i < len(ad) else None
@@ -306,6 +381,10 @@ def main() -> None:
                     help="folder of designed compensators, reused when there (CASE.json)")
     ap.add_argument("--fixed-from", type=Path, default=None,
                     help="a previous --json whose fixed runs are kept (only adaptive runs)")
+    ap.add_argument("--reread", type=Path, nargs="+", default=None, metavar="FOLDER",
+                    help="compare the records NAME-fixed.h5 / NAME-adaptive.h5 found in these "
+                         "folders again (no loop is run; a folder's rows.json says which "
+                         "aborted)")
     a = ap.parse_args()
     names = {"all": list(CASES), "generated": [c.name for c in GENERATED],
              "drift": [c.name for c in DRIFT]}.get(a.cases, a.cases.split(","))  # fmt: skip
@@ -316,6 +395,13 @@ def main() -> None:
                                               json.loads(a.fixed_from.read_text())}  # fmt: skip
     rows = []
     for name in names:
+        if a.reread is not None:
+            row = reread_case(name, a.reread)
+            print_row(row)
+            rows.append(row)
+            if a.json:
+                a.json.write_text(json.dumps(rows, indent=1, default=float))
+            continue
         row = compare_case(CASES[name], duration_s=a.duration, comp_duration_s=a.comp_duration,
                            iterations=a.iterations, folder=a.folder,
                            compensators=a.compensators, previous=before.get(name))  # fmt: skip
@@ -323,9 +409,46 @@ def main() -> None:
         rows.append(row)
         if a.json:
             a.json.write_text(json.dumps(rows, indent=1, default=float))
-    met = sum(r["adaptive_meets"] for r in rows)
-    print(f"adaptive meets 1 dB / 0.5 % on {met} of {len(rows)} cases")
+    print(verdict_lines(rows))
     print(budget_line(rows))
+
+
+def _meets(res: dict, key: str = "f_err_pct") -> bool:
+    """A finished run within 1 dB and 0.5 % at every resonance, the frequency by ``key``."""
+    if res.get("aborted") or "resonances" not in res:
+        return False
+    return all(abs(r["err_db"]) <= 1.0 and abs(r[key]) <= 0.5 for r in res["resonances"])
+
+
+def verdict_lines(rows: list[dict]) -> str:
+    """How many cases meet 1 dB / 0.5 %, fixed beside adaptive, by the judged frequency
+    reading and by the peak line; then per case that fails, adaptive, which resonance and by
+    how much (± σ of the fit, the reading)."""
+    n = len(rows)
+    count = {(m, k): sum(_meets(r.get(m, {}), k) for r in rows)
+             for m in ("fixed", "adaptive") for k in ("f_err_pct", "f_err_line_pct")}  # fmt: skip
+    out = [f"meets 1 dB / 0.5 % by the judged reading (fit where the reference has a half-power "
+           f"band, else line): adaptive {count['adaptive', 'f_err_pct']} of {n}, fixed "
+           f"{count['fixed', 'f_err_pct']} of {n}; by the peak line: adaptive "
+           f"{count['adaptive', 'f_err_line_pct']}, fixed {count['fixed', 'f_err_line_pct']}"]
+    for row in rows:
+        res = row.get("adaptive", {})
+        if _meets(res):
+            continue
+        if res.get("aborted") or "resonances" not in res:
+            out.append(f"  {row['case']}: adaptive run aborted ({res.get('abort_reason')})")
+            continue
+        bad = []
+        for r in res["resonances"]:
+            if abs(r["err_db"]) > 1.0:
+                bad.append(f"{r['shape']} {r['err_db']:+.2f} dB")
+            if abs(r["f_err_pct"]) > 0.5:
+                std = r.get("f_err_std_pct")
+                sig = f" ± {std:.2f}" if std is not None else ""
+                bad.append(f"{r['shape']} {r['f_err_pct']:+.2f}{sig} % ({r.get('f_reading')}; "
+                           f"line {r['f_err_line_pct']:+.2f} %)")  # fmt: skip
+        out.append(f"  {row['case']}: " + "; ".join(bad))
+    return "\n".join(out)
 
 
 def budget_line(rows: list[dict]) -> str:

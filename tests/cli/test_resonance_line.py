@@ -23,3 +23,10 @@ def test_a_mode_the_test_coupling_moves_is_also_judged_against_that_coupling():
 def test_a_mode_the_coupling_leaves_in_place_reads_against_the_reference_only():
     line = resonance_line({**BASE, "f_rths_hz": 2.006, "f_coupling_pred_hz": 2.010})
     assert line.endswith("(Darby -26.2 dB)")
+
+
+def test_the_judged_frequency_error_shows_its_reading_and_sigma():
+    fit = resonance_line({**BASE, "f_err_pct": 0.1234, "f_err_std_pct": 0.081, "f_reading": "fit"})
+    assert "RTHS 2.266 Hz (+0.12 ± 0.08 % (fit)), +2.38 dB" in fit
+    line = resonance_line({**BASE, "f_err_pct": -0.4, "f_err_std_pct": None, "f_reading": "line"})
+    assert "RTHS 2.266 Hz (-0.40 % (line)), +2.38 dB" in line
