@@ -25,7 +25,7 @@ The fit's window is :data:`FIT_REL` = ±10 %, twice the peak line's ±5 %
 (:data:`rths.analysis.run_window.SEARCH_REL`): a half-power band spans about ``f_n(1 ± ζ)``,
 so ±5 % would leave every mode damped more than about 4.5 % — the flat tops the fit is for
 — to the line (the out-of-phase rocking modes of the adaptive comparison, ζ 5–6 %, fall
-3 dB at −4.7 … −8.5 % and +4.7 … +8.2 % of their peak lines; m20's at 18.44 Hz, ζ 7 %, at
+3 dB at −5.7 … −8.5 % and +4.7 … +8.2 % of their peak lines; m20's at 18.44 Hz, ζ 7 %, at
 −12.6 %, and two whose low side merges with the in-phase rocking at −68 %, are left to it).
 
 The judged error is ``100 (f_run − f_ref)/f_ref`` of the reading used, with, for the fit,
