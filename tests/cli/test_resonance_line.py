@@ -30,3 +30,11 @@ def test_the_judged_frequency_error_shows_its_reading_and_sigma():
     assert "RTHS 2.266 Hz (+0.12 ± 0.08 % (fit)), +2.38 dB" in fit
     line = resonance_line({**BASE, "f_err_pct": -0.4, "f_err_std_pct": None, "f_reading": "line"})
     assert "RTHS 2.266 Hz (-0.40 % (line)), +2.38 dB" in line
+
+
+def test_the_own_coupling_is_compared_with_the_reference_peak_line():
+    """The fit's f_n can stand above the peak line (the undamped frequency), where the coupling's
+    prediction is read: that alone is not the coupling moving the mode."""
+    r = {**BASE, "f_ref_hz": 2.060, "f_ref_line_hz": 2.005, "f_coupling_pred_hz": 2.010}
+    assert resonance_line(r).endswith("(Darby -26.2 dB)")
+    assert "its own coupling" in resonance_line({**r, "f_ref_line_hz": 2.05})

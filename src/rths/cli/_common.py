@@ -205,7 +205,8 @@ def resonance_line(r: dict) -> str:
         f"{r['err_db']:+.2f} dB (Darby {r['darby_err_db']:+.1f} dB)"
     )
     f_own = r.get("f_coupling_pred_hz")
-    if f_own is not None and abs(f_own - r["f_ref_hz"]) > 0.01 * r["f_ref_hz"]:
+    f_ref = r.get("f_ref_line_hz", r["f_ref_hz"])  # the coupling's peak is read by the line
+    if f_own is not None and abs(f_own - f_ref) > 0.01 * f_ref:
         line += (
             f"; its own coupling predicts {f_own:.3f} Hz, RTHS "
             f"{r['err_vs_coupling_pred_db']:+.2f} dB from it"

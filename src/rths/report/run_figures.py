@@ -41,10 +41,11 @@ def ground_force_figure(c: RunComparison, path: Path, title: str = "") -> Path:
         )
     ax.plot(f[sel], _db(c.psd_darby[sel]), "C0", lw=1.0, alpha=0.8, label="Darby estimate")
     for r in c.resonances:
-        ax.axvline(r["f_ref_hz"], color="0.6", ls=":", lw=0.8)
+        f_pk = r.get("f_ref_line_hz", r["f_ref_hz"])  # where the dB are read
+        ax.axvline(f_pk, color="0.6", ls=":", lw=0.8)
         ax.annotate(
             f"{r['shape']}: RTHS {r['err_db']:+.2f} dB, Darby {r['darby_err_db']:+.1f} dB",
-            (r["f_ref_hz"], 0.02),
+            (f_pk, 0.02),
             xycoords=("data", "axes fraction"),
             rotation=90,
             fontsize=7,

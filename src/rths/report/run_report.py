@@ -570,8 +570,9 @@ def _own_coupling_table(c: RunComparison) -> tuple[str, list[str], list[list[obj
     """A uniaxial run against the TPHS prediction of its own (lateral-only) coupling."""
     return (
         "Resonances against the test's own (lateral-only) coupling",
-        ["mode", "f own coupling (Hz)", "f RTHS (Hz)", "RTHS vs own coupling (dB)"],
-        [[r["shape"], r["f_coupling_pred_hz"], r["f_rths_hz"], r["err_vs_coupling_pred_db"]]
+        ["mode", "f own coupling (Hz)", "f RTHS, peak line (Hz)", "RTHS vs own coupling (dB)"],
+        [[r["shape"], r["f_coupling_pred_hz"], r.get("f_rths_line_hz", r["f_rths_hz"]),
+          r["err_vs_coupling_pred_db"]]
          for r in c.resonances],
     )  # fmt: skip
 
