@@ -15,10 +15,10 @@ stage displacement) times the drive's nominal PSD — the PSD the drive would gi
 noise that moves the peak of a broad resonance on a raw spectrum; the RMS error over the
 band uses the raw PSDs. The levels (dB) are the peak line's (:func:`peak_near`); the
 frequency error is judged by the single-mode fit of the complex transmissibility where the
-reference's peak has a half-power band inside the search window, by the peak line elsewhere
-(:func:`rths.analysis.resonance_reading.read_resonance_frequency`, Ewins 2000 §4.3–4.4: the
-line does not resolve 0.5 % on a flat top), with the reading used and the fit's uncertainty;
-the line readings are kept beside it.
+reference's peak has a half-power band inside the fit's ±10 % window, by the peak line
+elsewhere (:func:`rths.analysis.resonance_reading.read_resonance_frequency`, Ewins 2000
+§4.3–4.4: the line does not resolve 0.5 % on a flat top), with the reading used and the fit's
+uncertainty; the line readings are kept beside it.
 
 Above the band (:func:`above_band_measurement`): per actuator the RMS of the command and of
 the LVDT above the band the table must track (:func:`rths.transfer.above_band.tracking_band`:
@@ -498,7 +498,7 @@ def compare_run(
         f_rt, v_rt = peak_near(f, t_rths, f_tc, rel=0.05)
         k = int(np.argmin(np.abs(f - f_ref)))
         # the frequency judged by the fit where the reference's peak has a half-power band
-        # in the window, by the line elsewhere (rths.analysis.resonance_reading); the dB
+        # in the fit's window, by the line elsewhere (rths.analysis.resonance_reading); the dB
         # errors stay the peak line's
         rd = read_resonance_frequency(f, est.H[:, 0, 0], est.H[:, 1, 0], f_rt, f_ref)
         resonances.append(
