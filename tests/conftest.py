@@ -45,6 +45,29 @@ def system_uniaxial(example_paths):
 # exclusive one, so it runs while no other test runs. A turnstile (a second lock, taken
 # briefly by everyone, held by an exclusive test while it waits) keeps a stream of shared
 # holders from starving it. Without xdist (``-n 0``, ``-p no:xdist``) nothing is locked.
+#
+# An exclusive test waits for the other worker's current test to end, the core idle: a
+# 6-minute test beside it costs 6 minutes. So under xdist the modules are handed out
+# exclusive ones first (their tests take turns, seconds each), then those with slow tests
+# (long ones started early finish before the queue runs dry), then the rest.
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    if not os.environ.get("PYTEST_XDIST_WORKER"):
+        return
+    rank: dict[str, int] = {}
+    for item in items:
+        r = (
+            0
+            if item.get_closest_marker("exclusive")
+            else 1
+            if item.get_closest_marker("slow")
+            else 2
+        )
+        key = item.nodeid.split("::", 1)[0]
+        rank[key] = min(rank.get(key, 2), r)
+    order = {id(item): i for i, item in enumerate(items)}
+    items.sort(key=lambda item: (rank[item.nodeid.split("::", 1)[0]], order[id(item)]))
 
 
 def _lock_paths(tmp_path_factory) -> tuple[Path, Path] | None:
