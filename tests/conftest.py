@@ -5,6 +5,12 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # one worker per core already: BLAS threads of their own (OpenBLAS's default is one per
+    # core, spinning while they wait) oversubscribe the cores; set before numpy loads BLAS
+    for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(_name, "1")
+
 import pytest
 
 try:

@@ -29,8 +29,6 @@ from rths.cli.main import app
 from rths.io.atomic import is_part_file
 from rths.io.outdir import LOCK_NAME, MANIFEST_NAME, read_manifest
 
-pytestmark = pytest.mark.exclusive  # paced clocks / sockets / signals: tests/conftest.py
-
 runner = CliRunner()
 
 
