@@ -22,6 +22,7 @@ from rths.io.records import read_run
 from rths.models.lti import TransferFunction
 from rths.report.run_report import in_loop_transfer
 from rths.rtloop.adaptive import REVERT_S
+from rths.rtloop.gate import MAX_NARROWINGS, NARROWING_STEP
 from rths.rtloop.session import RTHSSession
 from rths.transfer.compensation import Compensator
 from rths.transfer.prefilter import prefilter_tf
@@ -181,14 +182,16 @@ def test_the_gate_judges_the_worst_corner_of_the_trust_region():
     assert g_adapt.worst_at.startswith("corner")
     assert g_adapt.spectral_radius > g_fixed.spectral_radius
     # the same corner as a fixed loop's compensator (C = Θ(z) as a transfer function)
-    label = np.array([float(v) for v in g_adapt.worst_at.split("[")[1].rstrip("]").split(",")])
+    label = g_adapt.worst_at.split("[")[1].split("]")[0]
+    label = np.array([float(v) for v in label.split(",")])  # the first actuator's row
     law = s.setup.adaptive  # as the gate left it (narrowed if a corner failed)
-    corner = min(law.corners(), key=lambda c: np.max(np.abs(c[0] - label)))[0]
-    num, den = prefilter_tf(corner, law.d1, law.lp)
+    corner = min(law.corners(), key=lambda c: np.max(np.abs(c[0] - label)))
     fs = s.setup.fs
     names = s.setup.actuators
     ident = Compensator.identity(names, fs)
-    ff = tuple(TransferFunction(num, den, 1.0 / fs) for _ in names)
+    ff = tuple(
+        TransferFunction(*prefilter_tf(row, law.d1, law.lp), 1.0 / fs) for row in corner
+    )  # each actuator its own row: the narrowing is by actuator group
     comp = dataclasses.replace(ident, feedforward=ff)
     as_fixed = RTHSSession(linear_config("6dof", safety=SAFETY, wn_hz=60.0), compensator=comp)
     g_corner = as_fixed.gate()
@@ -197,9 +200,9 @@ def test_the_gate_judges_the_worst_corner_of_the_trust_region():
 
 def test_the_gate_narrows_a_trust_region_whose_corners_it_would_refuse():
     """A 60 Hz table: ±0.2 of lead and ±0.1 of curvature reach a corner whose growth band
-    is above the gate's limit; the gate halves the region until every corner passes, and
-    the region one halving wider is refused at a corner (so it narrowed no more than
-    needed)."""
+    is above the gate's limit; the gate narrows the region by ``NARROWING_STEP`` until
+    every corner passes (one actuator: one group), and the region one step wider is
+    refused at a corner (so it narrowed no more than needed)."""
     widths = np.array([0.25, 0.2, 0.1])
 
     def session(w):
@@ -212,18 +215,20 @@ def test_the_gate_narrows_a_trust_region_whose_corners_it_would_refuse():
     s = session(widths)
     before = s.setup.adaptive
     gate = s.gate()
-    assert gate.passed and gate.trust_scale in (0.5, 0.25, 0.125, 0.0625)
-    scale = gate.trust_scale
+    steps = [NARROWING_STEP**k for k in range(1, MAX_NARROWINGS + 1)]
+    assert gate.passed and set(gate.trust_scale) == {"X1"}
+    scale = gate.trust_scale["X1"]
+    assert min(abs(scale - v) for v in steps) < 1e-12 and gate.smallest_trust_scale == scale
     after = s.setup.adaptive
     np.testing.assert_allclose(after.hi - [1, 0, 0], scale * (before.hi - [1, 0, 0]))
     np.testing.assert_allclose(after.lo - [1, 0, 0], scale * (before.lo - [1, 0, 0]))
     assert s.setup.params(s.setup.schedule(s.config.run)).adapt.hi[0, 1] == pytest.approx(
         0.2 * scale
     )
-    wider = session(widths * scale * 2).gate()
-    assert wider.trust_scale < 1.0  # one halving wider, a corner was refused again
+    wider = session(widths * scale / NARROWING_STEP).gate()
+    assert wider.smallest_trust_scale < 1.0  # one step wider, a corner was refused again
     tight = session(widths * scale).gate()
-    assert tight.passed and tight.trust_scale == 1.0
+    assert tight.passed and tight.trust_scale == {"X1": 1.0}
 
 
 def test_adaptation_settings_are_read_and_bad_ones_refused():

@@ -12,6 +12,7 @@ from rths.transfer.kinematics import (
     actuator_lengths,
     lengths_to_pose,
     linear_map,
+    parallel_groups,
     pose_from_lengths_linear,
     shorewestern_geometry,
 )
@@ -118,3 +119,23 @@ def test_bad_stroke_limits_are_rejected(stroke):
     with pytest.raises(ModelError) as err:
         TableGeometry(g.names, g.pins, g.bases, s)
     assert err.value.where == "table.actuators.Y1.stroke"
+
+
+def test_parallel_groups_are_the_actuators_with_parallel_lines_of_action(geom):
+    """Oracle: the ShoreWestern layout by construction (X1/X2 along x, Y1 along y, Z
+    vertical); an antiparallel line is parallel, a line 2° off is not (1° tolerance), a
+    zero or non-finite direction is its own group."""
+    assert parallel_groups(linear_map(geom)[:, :3]) == [(0, 1), (2,), (3, 4, 5)]
+    off = np.deg2rad(2.0)
+    u = np.array([
+        [1.0, 0.0, 0.0],
+        [0.0, 0.0, 1.0],
+        [-3.0, 0.0, 0.0],  # antiparallel to the first, another length
+        [np.cos(off), np.sin(off), 0.0],  # 2° off the first
+        [0.0, 0.0, 0.0],  # direction not known
+        [np.nan, 0.0, 1.0],
+        [0.0, np.sin(0.5 * off), np.cos(0.5 * off)],  # 1° off the second: still parallel
+    ])  # fmt: skip
+    assert parallel_groups(u) == [(0, 2), (1, 6), (3,), (4,), (5,)]
+    assert parallel_groups(u, tolerance_deg=3.0) == [(0, 2, 3), (1, 6), (4,), (5,)]
+    assert parallel_groups(np.zeros((2, 3))) == [(0,), (1,)]

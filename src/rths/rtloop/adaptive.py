@@ -194,12 +194,22 @@ class AdaptiveLaw:
         """Actuators the law adapts: predicted RMS at least 1 % of the largest."""
         return self.predicted_rms >= 0.01 * self.predicted_rms.max()
 
-    def narrowed(self, factor: float) -> AdaptiveLaw:
-        """The same law with the trust region narrowed by ``factor`` (0 < factor ≤ 1)
-        about the design."""
+    def narrowed(self, factor: float | np.ndarray) -> AdaptiveLaw:
+        """The same law with the trust region narrowed about the design by ``factor``
+        (0 < factor ≤ 1): one number for every actuator, or one per actuator row,
+        ``(n_act,)`` — row ``i``'s bounds become ``design ± factor[i] × (bound − design)``
+        (what the gate's narrowing by actuator group needs, :mod:`rths.rtloop.gate`)."""
+        na = self.theta0.shape[0]
+        f = np.asarray(factor, dtype=float)
+        if f.ndim > 1 or (f.ndim == 1 and f.shape != (na,)):
+            raise ValueError(f"narrowing factor: one number or {na} (one per actuator), "
+                             f"got shape {f.shape}")  # fmt: skip
+        if not np.all((f > 0) & (f <= 1)):
+            raise ValueError(f"narrowing factors must be in (0, 1], got {f}")
+        f = np.broadcast_to(f, (na,))[:, None]
         design = self.design
-        lo = design - factor * (design - self.lo)
-        hi = design + factor * (self.hi - design)
+        lo = design - f * (design - self.lo)
+        hi = design + f * (self.hi - design)
         return replace(self, lo=lo, hi=hi, theta0=np.clip(self.theta0, lo, hi))
 
     def corners(self) -> list[np.ndarray]:

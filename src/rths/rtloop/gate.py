@@ -53,18 +53,39 @@ Adaptive loops
 --------------
 An adaptive loop (:mod:`rths.rtloop.adaptive`) is judged at its start and at the corners
 of its trust region (the feedforward ``Θ(z) C(z)`` of each: the polynomial's 8, and with
-``n`` mode bands ``40 + 4n`` worst cases, :func:`rths.transfer.prefilter.trust_region_corners`);
-the deciding verdict is the worst of them (``worst_at``). When the start passes and a corner
-does not, the trust region is narrowed about the design (halved, at most
-:data:`MAX_NARROWINGS` times) until every corner passes; the narrowed region replaces
-``setup.adaptive`` (the run adapts inside it) and ``trust_scale`` says how far it was
-narrowed.
+``n`` mode bands ``40 + 4n`` worst cases, each actuator at its own region's bounds,
+:func:`rths.transfer.prefilter.trust_region_corners`); the deciding verdict is the worst of
+them (``worst_at``). When the start passes and the worst corner does not, the trust region
+is narrowed about the design where that corner fails, one step at a time:
+
+1. the actuators are grouped by their lines of action (parallel lines one group,
+   :func:`rths.transfer.kinematics.parallel_groups` on the loop's small-angle map
+   ``setup.J``: X1/X2, Y1, Z1-Z3 on the ShoreWestern 6-DOF table; an actuator whose
+   direction is not known is its own group);
+2. the worst corner is judged once more per group with that group's rows put back at the
+   design (the other rows at the corner); the group whose return lowers the worst growth
+   most is the one narrowed (when no group's return lowers it, every row is: the failure
+   needs the actuators together);
+3. that group's rows are narrowed by :data:`NARROWING_STEP` about the design (after ``k``
+   steps a row's bounds are ``design ± NARROWING_STEP^k × (full − design)``,
+   :meth:`rths.rtloop.adaptive.AdaptiveLaw.narrowed` with a factor per row) and every
+   corner is judged again;
+
+at most :data:`MAX_NARROWINGS` steps; a region whose worst corner still fails then is
+refused as before. The narrowed region replaces ``setup.adaptive`` (the run adapts inside
+it) and ``trust_scale`` says per actuator how far it was narrowed (``smallest_trust_scale``
+the one number). Halving the whole region, as the gate first did, also bound actuators whose
+corners did not fail: on the held-out systems of ``benchmarks/bench_adaptive.py`` (seed
+2026) the failing corners were the vertical actuators' (at the in-phase rocking mode) while
+the halving pinned the horizontal X actuators, which the law needed, at their halved bounds
+(``benchmarks/results/adaptive_comparison.txt``, "why the held-out runs fail"). The step is
+finer than a halving so that a group is narrowed no more than its corners need.
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -83,6 +104,7 @@ from rths.lab.capacity import DriveVelocityCheck, check_drive_velocity, check_ve
 from rths.models.lti import StateSpace, drop_inert_states, series
 from rths.models.substructures import substructure_frfs
 from rths.rtloop.setup import LoopSetup
+from rths.transfer.kinematics import parallel_groups
 
 if TYPE_CHECKING:
     from rths.lab.backend import Backend
@@ -92,6 +114,7 @@ if TYPE_CHECKING:
 __all__ = [
     "DENSE_GATE_MAX_STATES",
     "MAX_NARROWINGS",
+    "NARROWING_STEP",
     "GateResult",
     "loop_model",
     "loop_plant",
@@ -99,8 +122,13 @@ __all__ = [
     "stability_gate",
 ]
 
-#: times the gate may halve an adaptive loop's trust region to make every corner pass
-MAX_NARROWINGS = 4
+#: most narrowing steps (all actuator groups together) the gate takes on an adaptive loop's
+#: trust region to make every corner pass (module notes): ``NARROWING_STEP⁸ ≈ 0.058`` on one
+#: group, about the ``1/16`` of the four halvings it replaces
+MAX_NARROWINGS = 8
+
+#: factor of one narrowing step of an actuator group's trust region about the design
+NARROWING_STEP = 0.7
 
 #: largest numerical substructure the verdict's dense loop model takes (a (2m)² matrix and
 #: its eigenvalues over the uncertainty grid); above it the gate cannot judge (``--force``)
@@ -126,6 +154,13 @@ class GateResult:
     drive_velocity : DriveVelocityCheck or None
         The run's own drive against the valves (module notes); ``None`` when the gate was
         not given the drive or the backend states no capacity.
+    worst_at : str
+        Where the deciding verdict was found: ``design`` (a fixed loop), ``start``, or the
+        trust region's corner (``corner θ=[…]``: the first actuator's row of it).
+    trust_scale : {actuator: float}
+        How far the gate narrowed each actuator's trust region about the design (module
+        notes; 1 not narrowed, ``NARROWING_STEP^k`` after ``k`` steps of its group); empty
+        when the loop was not judged.
     """
 
     verdict: LoopVerdict | None
@@ -134,7 +169,7 @@ class GateResult:
     cannot_judge: str | None = None
     amplitude: dict | None = None
     worst_at: str = "design"
-    trust_scale: float = 1.0
+    trust_scale: dict[str, float] = field(default_factory=dict)
     saturation: str | None = None
     drive_velocity: DriveVelocityCheck | None = None
 
@@ -163,6 +198,21 @@ class GateResult:
     @property
     def method(self) -> str:
         return "none" if self.verdict is None else self.verdict.decided_by
+
+    @property
+    def smallest_trust_scale(self) -> float:
+        """The smallest of :attr:`trust_scale` (1 when nothing was narrowed)."""
+        return float(min(self.trust_scale.values(), default=1.0))
+
+    def narrowed_line(self) -> str | None:
+        """The narrowed trust region in one line (each narrowed actuator's scale), or
+        ``None`` when no actuator's region was narrowed."""
+        narrowed = {a: v for a, v in self.trust_scale.items() if v < 1.0}
+        if not narrowed:
+            return None
+        return "trust region narrowed about the design: " + ", ".join(
+            f"{a} ×{v:.3g}" for a, v in narrowed.items()
+        )
 
     @property
     def passed(self) -> bool:
@@ -226,7 +276,8 @@ class GateResult:
             "critical_pole_hz": None if self.verdict is None else self.critical_hz,
             "method": self.method,
             "worst_at": self.worst_at,
-            "trust_scale": self.trust_scale,
+            "trust_scale": dict(self.trust_scale),
+            "trust_scale_smallest": self.smallest_trust_scale,
         }
         if self.verdict is not None:
             out.update({k: v for k, v in self.verdict.summary().items() if k not in out})
@@ -246,7 +297,8 @@ class GateResult:
             "critical_hz": float(self.critical_hz),
             "decided_by": self.method,
             "worst_at": self.worst_at,
-            "trust_scale": float(self.trust_scale),
+            "trust_scale": {a: float(v) for a, v in self.trust_scale.items()},
+            "trust_scale_smallest": self.smallest_trust_scale,
             "drive_peak_ratio": peak_ratio,
             "json": json.dumps(self.summary(), default=float),
         }
@@ -285,13 +337,21 @@ def loop_model(
     )
 
 
+def _corner_label(corner: np.ndarray, actuators) -> str:
+    label = "corner θ=[" + ", ".join(f"{v:+.3g}" for v in corner[0]) + "]"
+    if not np.all(corner == corner[0]):
+        label += f" ({actuators[0]}'s row; each actuator at its own region's bounds)"
+    return label
+
+
 def _deciding_point(
     setup: LoopSetup, plant: StateSpace, io_delay: int, *, source: str, unc, limit: float
 ):
     """The deciding operating point of ``setup`` on ``plant`` and, for an adaptive loop, the
-    worst over its start and trust-region corners, narrowing the region while the start
-    passes and a corner does not (module notes). Returns ``(point, worst_at, trust_scale)``;
-    may replace ``setup.adaptive`` by the narrowed law."""
+    worst over its start and trust-region corners, narrowing the region by actuator group
+    while the start passes and the worst corner does not (module notes). Returns ``(point,
+    worst_at, trust_scale)``, ``trust_scale`` per actuator ``(n_act,)``; may replace
+    ``setup.adaptive`` by the narrowed law."""
 
     def judge(feedforward=None, margins=False):
         return operating_point(
@@ -299,25 +359,54 @@ def _deciding_point(
             source=source, uncertainty=unc, margins=margins,
         )  # fmt: skip
 
-    law = setup.adaptive
-    if law is None:
-        return judge(margins=True), "design", 1.0
-    scale = 1.0
+    def at(law, theta=None):
+        return judge(series(setup.compensator_ss, law.prefilter(theta)))
+
+    full = setup.adaptive
+    na = setup.n_act
+    if full is None:
+        return judge(margins=True), "design", np.ones(na)
+    groups = parallel_groups(setup.J[:, :3])
+    steps = np.zeros(na)
+    law = full
     start = judge(series(setup.compensator_ss, law.prefilter()), margins=True)
     for attempt in range(MAX_NARROWINGS + 1):
-        worst, name = start, "start"
-        for corner in law.corners():
-            point = judge(series(setup.compensator_ss, law.prefilter(corner)))
+        worst, corner = start, None
+        for c in law.corners():
+            point = at(law, c)
             if point.band[1] > worst.band[1]:
-                label = "corner θ=[" + ", ".join(f"{v:+.3g}" for v in corner[0]) + "]"
-                worst, name = point, label
-        passes = worst.band[1] < limit or worst is start
-        if passes or start.band[1] >= limit or attempt == MAX_NARROWINGS:
+                worst, corner = point, c
+        if corner is None or worst.band[1] < limit:
             break
-        scale *= 0.5  # the run adapts inside the narrowed region
-        law = law.narrowed(0.5)
+        if start.band[1] >= limit or attempt == MAX_NARROWINGS:
+            break
+        rows = _rows_to_narrow(law, corner, groups, worst.band[1], at)
+        steps[rows] += 1  # the run adapts inside the narrowed region
+        law = full.narrowed(NARROWING_STEP**steps)
         setup.adaptive = law
-    return worst, name, scale
+    name = "start" if corner is None else _corner_label(corner, setup.actuators)
+    return worst, name, NARROWING_STEP**steps
+
+
+def _rows_to_narrow(law, corner: np.ndarray, groups, growth: float, at) -> list[int]:
+    """The rows of the group whose return to the design (the other rows at ``corner``)
+    lowers the corner's growth (``growth``, 1/s) most; every row when none lowers it
+    (module notes). ``at(law, theta)`` judges the loop at coefficients ``theta``."""
+    if len(groups) == 1:
+        return list(groups[0])
+    design = law.design
+    best, best_growth = None, growth
+    for g in groups:
+        back = corner.copy()
+        back[list(g)] = design[list(g)]
+        lowered = at(law, back).band[1]
+        if lowered < best_growth:
+            best, best_growth = g, lowered
+    return list(range(corner.shape[0])) if best is None else list(best)
+
+
+def _per_actuator(setup: LoopSetup, scale: np.ndarray) -> dict[str, float]:
+    return {a: float(v) for a, v in zip(setup.actuators, scale, strict=True)}
 
 
 def operating_amplitude(
@@ -425,7 +514,8 @@ def stability_gate(
             deciding, at_rest, "sampled-loop poles on the backend's linear model at the test "
             "amplitude",
         )  # fmt: skip
-        return GateResult(verdict, amplitude=amp, worst_at=worst_at, trust_scale=scale, **policy)
+        return GateResult(verdict, amplitude=amp, worst_at=worst_at,
+                          trust_scale=_per_actuator(setup, scale), **policy)  # fmt: skip
     if compensator is None or not getattr(compensator, "info", {}).get("fit"):
         return GateResult(
             None,
@@ -446,4 +536,5 @@ def stability_gate(
         deciding, None, "sampled-loop poles on the compensator's fitted models (the backend "
         "has no linear model)",
     )  # fmt: skip
-    return GateResult(verdict, worst_at=worst_at, trust_scale=scale, **policy)
+    return GateResult(verdict, worst_at=worst_at, trust_scale=_per_actuator(setup, scale),
+                      **policy)  # fmt: skip

@@ -59,6 +59,8 @@ _EXPORTS = {
     "plant_from_records": ".iteration",
     "plant_from_tracking": ".iteration",
     "PlantFit": ".iteration",
+    "parallel_groups": ".kinematics",
+    "PARALLEL_TOL_DEG": ".kinematics",
     "pose_from_lengths_linear": ".kinematics",
     "predicted_test_motion": ".iteration",
     "band_coefficients": ".mode_bands",

@@ -29,12 +29,14 @@ from rths.errors import ModelError
 from rths.units import INCH
 
 __all__ = [
+    "PARALLEL_TOL_DEG",
     "SHOREWESTERN_PINS_IN",
     "TableGeometry",
     "actuator_jacobian",
     "actuator_lengths",
     "lengths_to_pose",
     "linear_map",
+    "parallel_groups",
     "pose_from_lengths_linear",
     "rotation_matrix",
     "shorewestern_geometry",
@@ -236,6 +238,48 @@ def linear_map(geom: TableGeometry, *, drop_z_arm: bool = False) -> np.ndarray:
         J[horizontal, 3] = 0.0
         J[horizontal, 4] = 0.0
     return J
+
+
+#: largest angle (degrees) between two actuators' lines of action that :func:`parallel_groups`
+#: still takes as parallel (a built table's parallel actuators are parallel to far better)
+PARALLEL_TOL_DEG = 1.0
+
+
+def parallel_groups(
+    directions: np.ndarray, tolerance_deg: float = PARALLEL_TOL_DEG
+) -> list[tuple[int, ...]]:
+    """Actuators with parallel lines of action, as groups of row indices.
+
+    Parameters
+    ----------
+    directions : ndarray, shape (n, 3)
+        Each actuator's line of action (any length, either sense: the translational part
+        ``u_i`` of the small-angle map's rows ``[u_i, p_i × u_i]``, :func:`linear_map`).
+        A row that is zero or not finite (the direction is not known) is a group of its own.
+    tolerance_deg : float
+        Largest angle between two lines still taken as parallel.
+
+    Returns
+    -------
+    list of tuple of int
+        The groups in the order of their first actuator, each in row order (the ShoreWestern
+        layout: ``[(X1, X2), (Y1,), (Z1, Z2, Z3)]``). Membership is decided against each
+        group's first actuator.
+    """
+    u = np.atleast_2d(np.asarray(directions, dtype=float))
+    norm = np.linalg.norm(u, axis=1)
+    known = np.isfinite(norm) & (norm > 1e-12)
+    cos_tol = np.cos(np.deg2rad(float(tolerance_deg)))
+    groups: list[list[int]] = []
+    for i in range(u.shape[0]):
+        for g in groups:
+            j = g[0]
+            if known[i] and known[j] and abs(u[i] @ u[j]) >= cos_tol * norm[i] * norm[j]:
+                g.append(i)
+                break
+        else:
+            groups.append([i])
+    return [tuple(g) for g in groups]
 
 
 def pose_from_lengths_linear(
