@@ -57,9 +57,7 @@ def _as_fixed_loop(theta: np.ndarray, law, names) -> RTHSSession:
 def _worst_fixed(law, names) -> float:
     """The worst growth (1/s, the band's upper end at the test amplitude) over the corners
     of ``law``'s region, each judged as a fixed loop."""
-    return max(
-        _as_fixed_loop(c, law, names).gate().verdict.deciding.band[1] for c in law.corners()
-    )
+    return max(_as_fixed_loop(c, law, names).gate().verdict.deciding.band[1] for c in law.corners())
 
 
 def test_narrowed_takes_one_factor_per_actuator_row():
