@@ -17,7 +17,7 @@ import scipy.signal
 from rtloop_helpers import linear_config, linear_dict
 
 from rths.errors import ConfigError
-from rths.io.config import config_from_dict
+from rths.io.config import AdaptationConfig, config_from_dict
 from rths.io.records import read_run
 from rths.models.lti import TransferFunction
 from rths.report.run_report import in_loop_transfer
@@ -340,6 +340,19 @@ def test_rths_run_adaptive_json_reports_the_final_coefficients(tmp_path):
     np.testing.assert_allclose(coef["moved"], np.subtract(final, np.eye(n_c)[0]))
     assert coef["moved"][1] > 0.01  # the 200 Hz table lags: the lead moved
     assert "resonances" in doc and "adaptive" in json.loads((out / "summary.json").read_text())
+    # the trust region per actuator: the gate's scale, the record's, the report's bounds
+    scale = doc["gate"]["trust_scale"]
+    assert list(scale) == ["X1"] and doc["gate"]["trust_scale_smallest"] == scale["X1"]
+    assert rec.metadata["gate"]["trust_scale"] == scale
+    st = AdaptationConfig()
+    n_b = len(doc["adaptive"]["mode_hz"])
+    below = np.concatenate([st.trust_below, np.tile(st.band_trust[:2], n_b)])
+    above = np.concatenate([st.trust_above, np.tile(st.band_trust[::2], n_b)])
+    design = np.eye(n_c)[0]
+    np.testing.assert_allclose(coef["trust_lo"], design - scale["X1"] * below, rtol=1e-12)
+    np.testing.assert_allclose(coef["trust_hi"], design + scale["X1"] * above, rtol=1e-12)
+    assert doc["adaptive"]["trust_lo"] == {"X1": coef["trust_lo"]}
+    assert "trust region" in (out / "index.html").read_text()
 
 
 def test_a_wrong_initial_compensator_freezes_reverts_and_ends_safely(tmp_path):

@@ -50,6 +50,8 @@ def verdict_line(gate) -> str:
     if gate.verdict is None:
         return f"verdict: not judged ({gate.cannot_judge})"
     line = f"verdict: {gate.verdict.line()} [{gate.verdict.decided_by}]"
+    if gate.narrowed_line():
+        line += f"; {gate.narrowed_line()}"
     if gate.warning():
         line += f"; warning: {gate.warning()}"
     return line

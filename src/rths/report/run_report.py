@@ -402,8 +402,9 @@ def adaptive_summary(record: RunRecord, setup: LoopSetup) -> dict:
         "reference_hz": law.reference_hz,
         "mode_hz": list(law.mode_hz),
         "lowpass_hz": law.lowpass_hz,
-        "trust_lo": law.lo[0].tolist(),
-        "trust_hi": law.hi[0].tolist(),
+        # per actuator: the gate narrows the region by actuator group (rths.rtloop.gate)
+        "trust_lo": {a: law.lo[i].tolist() for i, a in enumerate(acts)},
+        "trust_hi": {a: law.hi[i].tolist() for i, a in enumerate(acts)},
     }
 
 
@@ -690,13 +691,12 @@ def write_run_report(session, result, out: str | Path, *, extra: dict | None = N
         tables.append(
             (
                 f"Adaptive feedforward: coefficients θ = [gain, lead, curvature] "
-                f"(reference {adapt['reference_hz']:g} Hz; trust region {_fmt3(adapt['trust_lo'])}"
-                f" … {_fmt3(adapt['trust_hi'])}); "
+                f"(reference {adapt['reference_hz']:g} Hz); "
                 f"{adapt['reverts']} revert(s)",
-                ["actuator", "start", "final", "moved", "largest move"],
+                ["actuator", "start", "final", "moved", "largest move", "trust region"],
                 [
                     [a, _fmt3(c["initial"]), _fmt3(c["final"]), _fmt3(c["moved"]),
-                     _fmt3(c["max_moved"])]
+                     _fmt3(c["max_moved"]), f"{_fmt3(c['trust_lo'])} … {_fmt3(c['trust_hi'])}"]
                     for a, c in adapt["coefficients"].items()
                 ],
             )

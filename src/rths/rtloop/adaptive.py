@@ -366,8 +366,9 @@ def adaptive_events(
 
 
 def coefficient_summary(law: AdaptiveLaw, theta: np.ndarray, actuators: Sequence[str]) -> dict:
-    """Final coefficients and how far they moved from the start, per actuator; ``theta``
-    the recorded coefficients ``(n_samples, n_act, 3 + 2 n_bands)`` of the run."""
+    """Final coefficients, how far they moved from the start and the actuator's trust
+    region (``trust_lo``, ``trust_hi``), per actuator; ``theta`` the recorded coefficients
+    ``(n_samples, n_act, 3 + 2 n_bands)`` of the run."""
     th = np.asarray(theta, dtype=float)
     out = {}
     for i, a in enumerate(actuators):
@@ -382,5 +383,8 @@ def coefficient_summary(law: AdaptiveLaw, theta: np.ndarray, actuators: Sequence
             "moved": (final - law.theta0[i]).tolist(),
             "max_moved": np.max(np.abs(dev), axis=0).tolist(),
             "moved_of_trust": (np.abs(final - law.theta0[i]) / width).tolist(),
+            # the actuator's own trust region (the gate may narrow it by actuator group)
+            "trust_lo": law.lo[i].tolist(),
+            "trust_hi": law.hi[i].tolist(),
         }
     return out
