@@ -224,7 +224,8 @@ def trust_region(
 
 def trust_region_corners(lo: np.ndarray, hi: np.ndarray) -> list[np.ndarray]:
     """The corners the gate judges, each ``(n_act, n_c)`` (the same corner for every
-    actuator: the loop's worst case for a table whose actuators drift together).
+    actuator, each at its own row's bounds ``lo[i]``/``hi[i]``: the loop's worst case for a
+    table whose actuators drift together).
 
     Three coefficients: the box's 8 corners. With ``n`` mode bands not the ``2^(3+2n)``
     of the box but a finite set of its worst cases: the polynomial's 8 corners with the
