@@ -55,6 +55,7 @@ _EXPORTS = {
     "LoopSetup": ".setup",
     "LoopState": ".kernel",
     "MAX_NARROWINGS": ".gate",
+    "NARROWING_STEP": ".gate",
     "modal_step": ".substructure",
     "ModalSubstructure": ".substructure",
     "MODE_ABORTING": ".kernel",
