@@ -3,9 +3,10 @@
 
 Oracles: the narrowing's formula ``design ± s_i (full − design)`` row by row; the full
 region's bounds themselves (rows left alone are bit-identical); each corner of the
-returned region re-judged as a *fixed* loop whose compensator is that corner's pre-filter
-``Θ(z)`` per actuator (:func:`rths.transfer.prefilter.prefilter_tf`, built as transfer
-functions, through the fixed loop's own path of the gate).
+returned region re-judged as the sampled loop of a *fixed* loop whose compensator is that
+corner's pre-filter ``Θ(z)`` per actuator (:func:`rths.transfer.prefilter.prefilter_tf`,
+built as transfer functions: the compensator's own realisation, not the adaptive law's
+state space).
 """
 
 from __future__ import annotations
@@ -16,10 +17,11 @@ import numpy as np
 import pytest
 from rtloop_helpers import linear_dict
 
+from rths.analysis.stability import ModelUncertainty, operating_point
 from rths.io.config import AdaptationConfig, config_from_dict
 from rths.models.lti import TransferFunction
 from rths.rtloop.adaptive import build_adaptive_law
-from rths.rtloop.gate import MAX_NARROWINGS, NARROWING_STEP
+from rths.rtloop.gate import MAX_NARROWINGS, NARROWING_STEP, loop_model
 from rths.rtloop.session import RTHSSession
 from rths.transfer.compensation import Compensator
 from rths.transfer.prefilter import prefilter_tf
@@ -54,10 +56,26 @@ def _as_fixed_loop(theta: np.ndarray, law, names) -> RTHSSession:
     return RTHSSession(config_from_dict(_slow_z_dict(False), "fixed"), compensator=comp)
 
 
-def _worst_fixed(law, names) -> float:
-    """The worst growth (1/s, the band's upper end at the test amplitude) over the corners
-    of ``law``'s region, each judged as a fixed loop."""
-    return max(_as_fixed_loop(c, law, names).gate().verdict.deciding.band[1] for c in law.corners())
+def _fixed_growths(law, names, amplitude, corners=None) -> list[float]:
+    """The growth (1/s, the band's upper end) at each corner of ``law``'s region
+    (``corners``: their indices, default all), each the sampled loop of a fixed loop with
+    that corner as its compensator, on the table's model at ``amplitude``."""
+    every = law.corners()
+    picked = range(len(every)) if corners is None else corners
+    out = []
+    for j in picked:
+        fixed = _as_fixed_loop(every[j], law, names)
+        plant = fixed.plant_model(amplitude)
+        model = loop_model(fixed.setup, plant)
+        point = operating_point(
+            model,
+            fixed.backend.io_delay,
+            name="corner",
+            source="fixed loop",
+            uncertainty=ModelUncertainty(),
+        )
+        out.append(point.band[1])
+    return out
 
 
 def test_narrowed_takes_one_factor_per_actuator_row():
@@ -110,12 +128,13 @@ def test_the_gate_narrows_only_the_group_whose_corners_fail():
         else:
             np.testing.assert_array_equal(law.lo[i], full.lo[i])
             np.testing.assert_array_equal(law.hi[i], full.hi[i])
-    worst = _worst_fixed(law, names)
-    assert worst < LIMIT
-    assert worst == pytest.approx(gate.verdict.deciding.band[1], rel=1e-9, abs=1e-9)
-    # the Z group one step wider (X, Y full): a corner grows past the limit
+    growths = _fixed_growths(law, names, gate.amplitude)
+    worst = int(np.argmax(growths))
+    assert growths[worst] < LIMIT
+    assert growths[worst] == pytest.approx(gate.verdict.deciding.band[1], rel=1e-9, abs=1e-9)
+    # the Z group one step wider (X, Y full): that corner grows past the limit
     wider = np.where(np.isin(names, Z), NARROWING_STEP ** (k - 1), 1.0)
-    assert _worst_fixed(full.narrowed(wider), names) >= LIMIT
+    assert _fixed_growths(full.narrowed(wider), names, gate.amplitude, [worst])[0] >= LIMIT
     summary = gate.summary()
     assert summary["trust_scale"] == scale and summary["trust_scale_smallest"] == min(
         scale.values()
