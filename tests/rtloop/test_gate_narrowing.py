@@ -142,3 +142,37 @@ def test_the_gate_narrows_only_the_group_whose_corners_fail():
     record = gate.record_summary()
     assert record["trust_scale"] == scale
     assert "Z1 ×" in gate.narrowed_line() and "X1" not in gate.narrowed_line()
+
+
+def test_the_group_narrowed_is_the_one_whose_return_lowers_the_worst_corner_most():
+    """Oracle: a made-up growth, a weighted distance of each row from the design: the
+    group with the largest weight is picked; a growth no group's return lowers narrows
+    every row; one group is that group, judged no more."""
+    from types import SimpleNamespace
+
+    from rths.rtloop.gate import _rows_to_narrow
+
+    law = build_adaptive_law(AdaptationConfig(mode_bands=False), fs=1024.0, band_hz=(0.5, 20.0),
+                             predicted_rms=np.full(6, 1e-3), detector_limit=5e-3)  # fmt: skip
+    corner = law.corners()[0]
+    groups = [(0, 1), (2,), (3, 4, 5)]
+    calls = []
+
+    def at_weighted(w):
+        def at(_law, theta):
+            calls.append(theta)
+            dist = np.linalg.norm(theta - law.design, axis=1)
+            return SimpleNamespace(band=(0.0, float(w @ dist)))
+
+        return at
+
+    def pick(w, groups=groups):
+        g0 = float(w @ np.linalg.norm(corner - law.design, axis=1))  # the corner's growth
+        return _rows_to_narrow(law, corner, groups, g0, at_weighted(w))
+
+    assert pick(np.array([0.2, 0.2, 0.1, 1.0, 1.0, 1.0])) == [3, 4, 5]
+    assert pick(np.array([2.0, 2.0, 0.1, 1.0, 0.0, 0.0])) == [0, 1]
+    assert pick(np.zeros(6)) == list(range(6))  # no group's return lowers it
+    calls.clear()
+    assert pick(np.ones(6), [tuple(range(6))]) == list(range(6))
+    assert calls == []
