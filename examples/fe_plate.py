@@ -20,9 +20,7 @@ from rths.units import INCH
 
 
 def write(folder: Path) -> None:
-    mesh = solid_plate(
-        size=(36 * INCH, 33 * INCH, 1 * INCH), divisions=(24, 12, 1), z0=4 * INCH
-    )
+    mesh = solid_plate(size=(36 * INCH, 33 * INCH, 1 * INCH), divisions=(24, 12, 1), z0=4 * INCH)
     m = mesh.model
     write_fe_files(m, folder)
     top = [mesh.node_at(x * INCH, y * INCH, "top") for x in (9, -9) for y in (5.5, -5.5)]
