@@ -4,6 +4,7 @@ documented draw, re-drawn here independently from ``numpy.random.default_rng``."
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import sys
 from pathlib import Path
@@ -46,3 +47,38 @@ def test_the_held_out_cases_are_the_seeded_draw_within_the_ranges():
     assert {c.plates for c in cases} == set(B.HELD_OUT_PLATES)
     masses = [c.mass_kg for c in cases]
     assert min(masses) < 35.0 and max(masses) > 85.0
+
+
+def _drive_peak_ratio(case: B.Case) -> float:
+    """The largest peak/capacity ratio of ``case``'s own run drive at its exciter RMS, from a
+    session built at that RMS (the oracle: no scaling from another RMS)."""
+    from rths.lab.capacity import check_drive_velocity
+    from rths.rtloop.session import RTHSSession
+    from rths.rtloop.setup import stage_ramp
+
+    cfg = B._config(B.case_dict(case, mass_scale=case.run_mass_scale))
+    session = RTHSSession(cfg)
+    try:
+        sched = session.setup.schedule(
+            cfg.run.model_copy(update={"duration_s": B.DRIVE_RULE_DURATION_S})
+        )
+        drive = session.drive(sched.n_total, sched.n_up) * stage_ramp(sched)
+        return float(np.max(check_drive_velocity(session.backend, session.system, drive).ratio))
+    finally:
+        session.close()
+
+
+def test_the_drive_rule_is_the_largest_hundredth_of_an_inch_within_the_valves():
+    # m20: the valves bind (largest 0.0756 in, module notes of the results file); seed 2028's
+    # h2-m86: the ceiling binds (largest 0.62 in)
+    for case in (B.CASES["m20"], B.draw_held_out(2, 2028)[1]):
+        ruled, largest = B.drive_by_rule(case)
+        rms = ruled.exciter_rms_in
+        assert rms == round(rms, 2) and 0.0 < rms <= B.DRIVE_CEILING_IN
+        assert _drive_peak_ratio(ruled) <= 1.0
+        if rms < B.DRIVE_CEILING_IN:  # one hundredth more passes a valve's capacity
+            more = dataclasses.replace(case, exciter_rms_in=round(rms + 0.01, 2))
+            assert _drive_peak_ratio(more) > 1.0
+            assert rms <= largest < rms + 0.01
+        else:
+            assert largest >= B.DRIVE_CEILING_IN
