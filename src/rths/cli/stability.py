@@ -50,8 +50,9 @@ def verdict_line(gate) -> str:
     if gate.verdict is None:
         return f"verdict: not judged ({gate.cannot_judge})"
     line = f"verdict: {gate.verdict.line()} [{gate.verdict.decided_by}]"
-    if gate.narrowed_line():
-        line += f"; {gate.narrowed_line()}"
+    narrowed = gate.narrowed_line()
+    if narrowed:
+        line += f"; {narrowed}"
     if gate.warning():
         line += f"; warning: {gate.warning()}"
     return line
