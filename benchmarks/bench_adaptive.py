@@ -167,16 +167,14 @@ def draw_held_out(n: int, seed: int) -> list[Case]:
     return cases
 
 
-def largest_drive_in(case: Case) -> float:
-    """The largest exciter RMS (in) at which every peak of ``case``'s own run drive (its
-    config's seed, :data:`DRIVE_RULE_DURATION_S`, the loop's ramps, the run's mass) stays
-    within the valves' no-load velocity (:func:`rths.lab.capacity.check_drive_velocity`,
-    :attr:`~rths.lab.capacity.DriveVelocityCheck.largest_exciter_rms`, what the gate
+def drive_check(case: Case):
+    """``case``'s own run drive (its config's seed and exciter RMS,
+    :data:`DRIVE_RULE_DURATION_S`, the loop's ramps, the run's mass) against the valves'
+    no-load velocity (:func:`rths.lab.capacity.check_drive_velocity`, what the gate
     reports)."""
     from rths.lab.capacity import check_drive_velocity
     from rths.rtloop.session import RTHSSession
     from rths.rtloop.setup import stage_ramp
-    from rths.units import INCH
 
     cfg = _config(case_dict(case, mass_scale=case.run_mass_scale))
     session = RTHSSession(cfg)
@@ -185,10 +183,18 @@ def largest_drive_in(case: Case) -> float:
             cfg.run.model_copy(update={"duration_s": DRIVE_RULE_DURATION_S})
         )
         drive = session.drive(sched.n_total, sched.n_up) * stage_ramp(sched)
-        check = check_drive_velocity(session.backend, session.system, drive)
+        return check_drive_velocity(session.backend, session.system, drive)
     finally:
         session.close()
-    return float(check.largest_exciter_rms / INCH)
+
+
+def largest_drive_in(case: Case) -> float:
+    """The largest exciter RMS (in) at which every peak of ``case``'s own run drive stays
+    within the valves' no-load velocity (:func:`drive_check`,
+    :attr:`~rths.lab.capacity.DriveVelocityCheck.largest_exciter_rms`)."""
+    from rths.units import INCH
+
+    return float(drive_check(case).largest_exciter_rms / INCH)
 
 
 def drive_by_rule(case: Case) -> tuple[Case, float]:

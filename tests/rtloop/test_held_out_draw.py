@@ -50,22 +50,9 @@ def test_the_held_out_cases_are_the_seeded_draw_within_the_ranges():
 
 
 def _drive_peak_ratio(case: B.Case) -> float:
-    """The largest peak/capacity ratio of ``case``'s own run drive at its exciter RMS, from a
-    session built at that RMS (the oracle: no scaling from another RMS)."""
-    from rths.lab.capacity import check_drive_velocity
-    from rths.rtloop.session import RTHSSession
-    from rths.rtloop.setup import stage_ramp
-
-    cfg = B._config(B.case_dict(case, mass_scale=case.run_mass_scale))
-    session = RTHSSession(cfg)
-    try:
-        sched = session.setup.schedule(
-            cfg.run.model_copy(update={"duration_s": B.DRIVE_RULE_DURATION_S})
-        )
-        drive = session.drive(sched.n_total, sched.n_up) * stage_ramp(sched)
-        return float(np.max(check_drive_velocity(session.backend, session.system, drive).ratio))
-    finally:
-        session.close()
+    """The largest peak/capacity ratio of ``case``'s own run drive at its exciter RMS, the
+    check run on a session built at that RMS (the oracle: no scaling from another RMS)."""
+    return float(np.max(B.drive_check(case).ratio))
 
 
 def test_the_drive_rule_is_the_largest_hundredth_of_an_inch_within_the_valves():
